@@ -1,0 +1,30 @@
+# NTU RGB-D 13 actions (VIBE SMPL estimates, official WAT preprocessing).
+name: ntu
+source: the WAT authors' preprocessed release (Google Drive link in the README of github.com/wei-mao-2019/WAT)
+variant: arrays
+stored_dim: 72
+feature_index: null
+n_features: 72
+actions: [pickup, throw, sitting down, standing up (from sitting position), cheer up, hand waving, kicking something,
+  salute, squat down, shake fist, running on the spot, butt kicks (kick backward), side kick]
+fps: 30
+t_his: 10
+min_len: 35
+max_len: 201
+file: ${paths.data_dir}/ntu_35_201_wact_candi_{split}.npz
+transition_file: null
+synthetic: null
+sampler: {padding: 50, weakly_sup: true, gt_transi: false, gt_transi_prob: 0.3, pairs_per_history: one, retry_other_actions: false,
+  action_with_replacement: true, candidate_top_k: null, candidate_draws: 10, draw_with_replacement: false, length_check: sequence,
+  step: auto, step_quantile: 0.9, max_t0: 25, window_fraction: 0.1, window_min: 25, random_start: true}
+stop: {window: 5, threshold: 0.025}
+train: {batch_size: 128, samples_per_epoch: 4000}
+lr: {rnn: 0.002, transformer: 0.0005}
+weights:
+  rnn: {rec: 100.0, smooth: 100.0, last: 20.0, kl: 1.0}
+  transformer: {rec: 1000.0, smooth: 100.0, last: 100.0, kl: 1.0}
+rnn:
+  nz: 128
+  nh_rnn: 128
+  nh_mlp: [300, 200]
+official_classifier: ${oc.env:WAT_OFFICIAL_DIR,../shared/wat-official}/ntu

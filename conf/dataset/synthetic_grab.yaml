@@ -1,0 +1,45 @@
+# GRAB-like: 4 object-interaction actions, t_his 25, lengths 50-250 (GRAB: 100-501, halved for CPU),
+# subject split 8/2, no transitions, P 50. 72-d SMPL instead of GRAB's 165-d SMPL-X.
+name: synthetic_grab
+source: the embedded generator wat.data.synthetic (nothing to download)
+variant: arrays
+stored_dim: 72
+feature_index: null
+n_features: 72
+actions: [pass, lift, inspect, drink]
+fps: 30
+t_his: 25
+min_len: 50
+max_len: 250
+file: null
+transition_file: null
+synthetic:
+  n_subjects: 10
+  test_subjects: 2
+  reps: 8
+  duration_scale: 1.6
+  jitter: 0.0
+  amplitude: 0.25
+  tempo: 0.2
+  posture: 0.08
+  rep_variation: 0.15
+  heading: 0.4
+  transition_pairs: 0.0
+  transitions_per_pair: 0
+  transition_frames: [6, 20]
+  candidate_top_k: 10
+  seed: 0
+sampler: {padding: 50, weakly_sup: true, gt_transi: false, gt_transi_prob: 0.3, pairs_per_history: one, retry_other_actions: false,
+  action_with_replacement: true, candidate_top_k: null, candidate_draws: 10, draw_with_replacement: true, length_check: sequence,
+  step: auto, step_quantile: 0.9, max_t0: 25, window_fraction: 0.1, window_min: 25, random_start: true}
+stop: {window: 5, threshold: 0.015}
+train: {batch_size: 64, samples_per_epoch: 512}
+lr: {rnn: 0.002, transformer: 0.0005}
+weights:
+  rnn: {rec: 100.0, smooth: 100.0, last: 100.0, kl: 1.0}
+  transformer: {rec: 1000.0, smooth: 100.0, last: 100.0, kl: 1.0}
+rnn:
+  nz: 128
+  nh_rnn: 128
+  nh_mlp: [300, 200]
+official_classifier: null

@@ -1,0 +1,4 @@
+# Relative paths are made absolute against the directory the command was started from
+# (Hydra does not change the working directory with version_base="1.3").
+data_dir: ${oc.env:WAT_DATA_DIR,data}
+output_dir: ${oc.env:WAT_OUTPUT_DIR,outputs}

@@ -1,0 +1,1 @@
+"""Optuna studies over the Hydra config (loss weights and any other field)."""

@@ -1,0 +1,1 @@
+"""Data: skeleton, synthetic generator, dataset, samplers."""

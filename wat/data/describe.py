@@ -1,0 +1,52 @@
+"""``python -m wat.data.describe [dataset=NAME ...]``: generate/load a dataset and print its statistics.
+
+Prints the Table-1-style row and the properties of :mod:`wat.data.summary` as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from wat.data.build import load_split
+from wat.data.dataset import DataError
+from wat.data.summary import summarize, table1_row
+
+log = logging.getLogger("wat.data.describe")
+
+
+def describe(cfg: DictConfig) -> dict[str, Any]:
+    """Load both splits of ``cfg.dataset`` (generating the embedded data if needed) and summarise them."""
+    data_dir = str(Path(cfg.paths.data_dir).expanduser().resolve())
+    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
+    train = load_split(ds, data_dir, "train", with_transitions=True)
+    test = load_split(ds, data_dir, "test", with_transitions=True)
+    s = ds["sampler"]
+    stats = summarize(train, test, window_fraction=s["window_fraction"], window_min=s["window_min"], step=s["step"],
+                      step_quantile=s["step_quantile"], max_t0=s["max_t0"], stop_window=ds["stop"]["window"],
+                      stop_threshold=ds["stop"]["threshold"])
+    stats["files"] = str(train.path.parent)
+    return stats
+
+
+@hydra.main(version_base="1.3", config_path="../../conf", config_name="config")
+def main(cfg: DictConfig) -> None:
+    """Hydra shim."""
+    try:
+        stats = describe(cfg)
+    except DataError as exc:
+        log.error("%s", exc)
+        sys.exit(1)
+    print("| dataset | motion len. | train | test | transi. | action |")
+    print(table1_row(cfg.dataset.name, stats))
+    print(json.dumps(stats, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""The one interface every method (WAT and each baseline) implements.
+
+The trainer, the sampler and the evaluator only ever talk to a ``Predictor``; they never branch on
+which method it is.  Hydra's ``_target_`` picks the class.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import torch
+from torch import Tensor, nn
+
+from wat.types import MotionBatch
+
+
+class Predictor(nn.Module, abc.ABC):
+    """A stochastic, action-conditioned motion predictor.
+
+    Subclasses implement :meth:`loss` (training objective on a :class:`MotionBatch`) and
+    :meth:`sample` (draws from the learned prior at test time).
+    """
+
+    @abc.abstractmethod
+    def loss(self, batch: MotionBatch, generator: torch.Generator | None) -> tuple[Tensor, dict[str, Tensor]]:
+        """Training loss.
+
+        Args:
+            batch: a training batch (see :class:`wat.types.MotionBatch`).
+            generator: source of all randomness used (e.g. the reparameterisation noise).
+
+        Returns:
+            ``(total, terms)``: the scalar weighted loss and the unweighted named terms (scalars).
+        """
+
+    @abc.abstractmethod
+    def sample(
+        self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
+    ) -> Tensor:
+        """Draw ``k`` futures per row from the prior.
+
+        Args:
+            history: ``(B, t_his, D)`` observed poses.
+            action: ``(B,)`` int64 action labels to perform.
+            k: samples per row.
+            horizon: number of future frames ``H`` to generate.
+            generator: source of all randomness used.
+
+        Returns:
+            ``(B, K, H, D)`` predicted future poses.
+        """
