@@ -1,56 +1,142 @@
-"""Entry point: ``python -m wat.run [overrides]`` (Hydra; configs in ``conf/``).
+"""Entry point: ``python -m wat.run [overrides]`` (Hydra, configs in ``conf/``).
 
-``run(cfg)`` does the work and returns a flat dict of numbers (the sweep objective); ``main`` is the
-thin Hydra shim around it.
+``run(cfg)`` composes nothing itself: it builds the dataset, the method (Hydra ``_target_``), the
+trainer and the tracker, trains, evaluates, logs and returns a flat dict of numbers (the sweep
+objective). ``main`` is the thin Hydra shim; ``-m group=all`` sweeps every option of a group.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 import hydra
+import torch
+from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from wat.data.build import load_split
+from wat.config import config_hash, expand_all, register_resolvers
+from wat.data.build import load_split, make_sampler
 from wat.data.dataset import DataError
-from wat.data.summary import summarize, table1_row
+from wat.evaluate import evaluate
+from wat.perception import load_perception
+from wat.tracking import MLflowTracker, NullTracker, flatten, tracking_uri
+from wat.train import EpochCallback, NonFiniteLossError, Trainer
 
 log = logging.getLogger("wat.run")
 
 
-def absolute_paths(cfg: DictConfig) -> dict[str, str]:
-    """``paths.*`` made absolute against the launch directory."""
-    return {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
+def git_sha() -> str:
+    """The checkout's commit (``unknown`` outside git)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                             text=True, timeout=5, check=True)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
-def run(cfg: DictConfig) -> dict[str, Any]:
-    """Prepare the configured dataset and report its statistics."""
-    paths = absolute_paths(cfg)
-    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
-    train = load_split(ds, paths["data_dir"], "train", with_transitions=True)
-    test = load_split(ds, paths["data_dir"], "test", with_transitions=True)
-    s = ds["sampler"]
-    stats = summarize(train, test, window_fraction=s["window_fraction"], window_min=s["window_min"], step=s["step"],
-                      step_quantile=s["step_quantile"], max_t0=s["max_t0"], stop_window=ds["stop"]["window"],
-                      stop_threshold=ds["stop"]["threshold"])
-    log.info("dataset %s from %s", ds["name"], train.path.parent)
-    log.info("| dataset | motion len. | train | test | transi. | action |")
-    log.info(table1_row(ds["name"], stats))
-    log.info("properties: %s", {k: v for k, v in stats.items() if k != "per_action_length"})
-    return stats
+def run_dir_for(cfg: DictConfig, output_dir: str, chash: str) -> Path:
+    """``<output_dir>/runs/<dataset>/<method>-<backbone>-<ablation>/seed<seed>-<config hash>``."""
+    return (Path(output_dir) / "runs" / cfg.dataset.name / f"{cfg.method.name}-{cfg.backbone.name}-{cfg.ablation.name}"
+            / f"seed{cfg.seed}-{chash}")
+
+
+def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[str, float]:
+    """Train and evaluate one configuration; return its final metrics.
+
+    A run whose directory already holds ``metrics.json`` (same config hash) is not retrained: its
+    metrics are returned. An interrupted run resumes from its last checkpoint.
+    """
+    register_resolvers()
+    paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    chash = config_hash(resolved)
+    rdir = run_dir_for(cfg, paths["output_dir"], chash)
+    done = rdir / "metrics.json"
+    if done.exists():
+        metrics = json.loads(done.read_text())
+        log.info("already finished: %s (config %s); not retrained", rdir, chash)
+        return metrics
+    ds = resolved["dataset"]
+    train_ds = load_split(ds, paths["data_dir"], "train", with_transitions=ds["sampler"]["gt_transi"])
+    test_ds = load_split(ds, paths["data_dir"], "test", with_transitions=False)
+    if train_ds.n_features != ds["n_features"]:
+        raise DataError(f"{train_ds.path}: models {train_ds.n_features} dims but dataset.n_features is "
+                        f"{ds['n_features']}; fix dataset.n_features or dataset.feature_index")
+    sampler = make_sampler(train_ds, ds)
+    val_sampler = make_sampler(test_ds, {**ds, "sampler": {**ds["sampler"], "gt_transi": False,
+                                                          "step": sampler.step}})
+    torch.manual_seed(int(cfg.seed))  # the one global seeding: parameter initialisation
+    model = instantiate(cfg.method.model)
+    trainer = Trainer(**resolved["trainer"])
+    tags = {"dataset": ds["name"], "method": cfg.method.name, "backbone": cfg.backbone.name,
+            "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha()}
+    meta = {"config": resolved, "config_hash": chash, "git_sha": tags["git_sha"], "step": sampler.step,
+            "horizon": sampler.horizon, "train_sequences": len(train_ds), "test_sequences": len(test_ds)}
+    tr = resolved["tracking"]
+    tracker: Any = NullTracker()
+    if tr["enabled"]:
+        tracker = MLflowTracker(uri=tracking_uri(tr, paths["output_dir"]), experiment=tr["experiment"],
+                                run_name=f"{ds['name']}/{cfg.method.name}-{cfg.backbone.name}/{cfg.ablation.name}"
+                                f"/seed{cfg.seed}", tags=tags, parent_run_id=None)
+    n_params = sum(p.numel() for p in model.parameters())
+    log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, tags, n_params, sampler.horizon, sampler.step)
+    log.info("run directory %s", rdir)
+    with _opened(tracker) as t:
+        if tr["enabled"]:
+            log.info("MLflow run %s in %s", t.run_id, tracking_uri(tr, paths["output_dir"]))
+        t.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
+        t.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+        fit = trainer.fit(model, sampler, seed=int(cfg.seed), run_dir=rdir, tracker=t, meta=meta,
+                          val_sampler=val_sampler, callbacks=callbacks)
+        ev = resolved["eval"]
+        if ev["fid_mode"] not in ("paper", "standard"):
+            raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
+        perception = load_perception(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
+        scores = {"params": float(n_params), **evaluate(model, test_ds, ev, ds, trainer.dtype, perception)}
+        t.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
+        metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
+        t.log_artifact(rdir / "last.pt")
+        tmp = done.with_suffix(".tmp")
+        tmp.write_text(json.dumps(metrics, indent=1))
+        tmp.replace(done)  # marks the run finished (atomically)
+    log.info("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
+    return metrics
+
+
+class _opened:
+    """Context manager over a tracker that may or may not be one itself."""
+
+    def __init__(self, tracker: Any) -> None:
+        self.tracker = tracker
+
+    def __enter__(self) -> Any:
+        return self.tracker.__enter__() if hasattr(self.tracker, "__enter__") else self.tracker
+
+    def __exit__(self, *exc: Any) -> None:
+        if hasattr(self.tracker, "__exit__"):
+            self.tracker.__exit__(*exc)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
-def main(cfg: DictConfig) -> Any:
-    """Hydra shim: bad input ends with a one-line error and exit status 1."""
+def _hydra_main(cfg: DictConfig) -> Any:
     try:
         return run(cfg)
-    except DataError as exc:
+    except (DataError, NonFiniteLossError) as exc:
         log.error("%s", exc)
         sys.exit(1)
+
+
+def main() -> Any:
+    """``python -m wat.run``: registers resolvers, expands ``group=all``, hands over to Hydra."""
+    register_resolvers()
+    sys.argv = expand_all(sys.argv)
+    return _hydra_main()
 
 
 if __name__ == "__main__":

@@ -56,3 +56,5 @@ weights:
   transformer: {rec: 1000.0, smooth: 100.0, last: 100.0, kl: 1.0}
 rnn: {nz: 64, nh_rnn: 128, nh_mlp: [300, 200]}
 official_classifier: null
+rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
+classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 30, epochs_fix: 10, steps_per_epoch: 10, batch_size: 64, lr: 2.0e-3, seed: 0}

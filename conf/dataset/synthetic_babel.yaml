@@ -47,3 +47,5 @@ rnn:
   nh_rnn: 128
   nh_mlp: [300, 200]
 official_classifier: null
+rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
+classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: true, dropout: 0.1, epochs: 30, epochs_fix: 10, steps_per_epoch: 10, batch_size: 64, lr: 2.0e-3, seed: 0}

@@ -1,0 +1,13 @@
+# Two tiny epochs (tests, smoke runs).
+epochs: 2
+epochs_fix: 1
+lr: ${dataset.lr.${backbone.name}}
+grad_clip: 100.0
+batch_size: 4
+samples_per_epoch: 8
+checkpoint_every: 1
+val_every: 1
+val_batches: 1
+dtype: float32
+threads: null
+progress: false

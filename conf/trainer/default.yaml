@@ -1,0 +1,14 @@
+# Adam + the official schedule (constant lr for epochs_fix epochs, then linear decay).
+# Paper: 500 epochs; the embedded default is sized to train in a few minutes on 2 CPU cores.
+epochs: 30
+epochs_fix: 10
+lr: ${dataset.lr.${backbone.name}}
+grad_clip: 100.0          # max global norm, applied before the step (null disables)
+batch_size: ${dataset.train.batch_size}
+samples_per_epoch: ${dataset.train.samples_per_epoch}
+checkpoint_every: 5
+val_every: 5
+val_batches: 2
+dtype: float32            # float64 = the official GRAB/NTU/HumanAct12 setting
+threads: null
+progress: true

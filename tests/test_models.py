@@ -1,0 +1,415 @@
+"""Tests of the WAT CVAE and its RNN / Transformer backbones (tiny shapes, CPU, a few seconds)."""
+
+from __future__ import annotations
+
+import gc
+from collections.abc import Iterator
+
+import pytest
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from wat.models.backbones import RNNBackbone, TransformerBackbone
+from wat.models.backbones.rnn import _DecoderRecurrence, _PackedGRU, _Workspace
+from wat.models.backbones.transformer import decoder_attention_mask
+from wat.models.cvae import WAT
+from wat.types import MotionBatch
+
+B, N, H, D, A = 6, 5, 12, 7, 3
+WEIGHTS = {"rec": 100.0, "smooth": 100.0, "last": 100.0, "kl": 1.0}
+
+
+def make_rnn(nz: int = 4, use_bn: bool = True) -> RNNBackbone:
+    return RNNBackbone(n_features=D, n_action=A, nz=nz, nh_rnn=8, nh_mlp=[10, 6], use_bn=use_bn)
+
+
+def make_transformer(dropout: float = 0.0) -> TransformerBackbone:
+    return TransformerBackbone(
+        n_features=D, n_action=A, nz=8, d_model=8, n_head=2, n_layer=2, d_ff=16, dropout=dropout, max_len=64
+    )
+
+
+def make_wat(backbone: nn.Module) -> WAT:
+    return WAT(
+        backbone=backbone,
+        weights=WEIGHTS,
+        smooth_length=3,
+        smooth_basis=2,
+        smooth_squared=False,
+        rec_reduction="pooled",
+    )
+
+
+def make_batch(seed: int = 0, dtype: torch.dtype = torch.float32) -> MotionBatch:
+    """Smooth random walks; odd rows carry a pseudo-transition (T0 > 0 unsupervised filler frames)."""
+    g = torch.Generator().manual_seed(seed)
+    walk = torch.randn(B, 1, D, generator=g) * 0.3 + torch.cumsum(
+        torch.randn(B, N + H, D, generator=g) * 0.05, 1
+    )
+    end = torch.randint(4, H - 3, (B,), generator=g)
+    t0 = torch.where(
+        torch.arange(B) % 2 == 1, torch.randint(1, 3, (B,), generator=g), torch.zeros(B, dtype=torch.long)
+    )
+    t = torch.arange(H).unsqueeze(0)  # (1, H)
+    mask = ((t >= t0.unsqueeze(1)) & (t <= end.unsqueeze(1) + 2)).float()  # (B, H): T real + P=2 padding
+    return MotionBatch(
+        history=walk[:, :N].to(dtype),
+        future=walk[:, N:].to(dtype),
+        mask=mask.to(dtype),
+        end_index=end,
+        t0=t0,
+        action=torch.randint(0, A, (B,), generator=g),
+        history_action=torch.randint(0, A, (B,), generator=g),
+    )
+
+
+BACKBONES = {"rnn": make_rnn, "transformer": make_transformer}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread() -> Iterator[None]:
+    """Tiny shapes gain nothing from intra-op threads, and on a shared CPU they can stall for ~100x."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+# ----------------------------------------------------------------------------------------------- WAT API
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_loss_and_sample_shapes(name: str) -> None:
+    model = make_wat(BACKBONES[name]())
+    batch = make_batch()
+    total, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    assert total.ndim == 0 and torch.isfinite(total)
+    assert set(terms) == {"rec", "smooth", "last", "kl"}
+    assert all(v.ndim == 0 and not v.requires_grad for v in terms.values())
+    expected = sum(WEIGHTS[k] * terms[k] for k in terms)
+    torch.testing.assert_close(total.detach(), expected)
+    samples = model.sample(batch.history, batch.action, 3, 9, torch.Generator().manual_seed(1))
+    assert samples.shape == (B, 3, 9, D)
+    pred, rec_terms = model.reconstruct(batch)
+    assert pred.shape == (B, H, D) and set(rec_terms) == set(terms)
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_determinism_under_generator(name: str) -> None:
+    torch.manual_seed(123)  # only the weights; all model noise must come from the passed generator
+    model = make_wat(BACKBONES[name]())
+    batch = make_batch()
+    l1, _ = model.loss(batch, torch.Generator().manual_seed(7))
+    l2, _ = model.loss(batch, torch.Generator().manual_seed(7))
+    assert torch.equal(l1, l2)
+    s1 = model.sample(batch.history, batch.action, 4, 6, torch.Generator().manual_seed(3))
+    s2 = model.sample(batch.history, batch.action, 4, 6, torch.Generator().manual_seed(3))
+    s3 = model.sample(batch.history, batch.action, 4, 6, torch.Generator().manual_seed(4))
+    assert torch.equal(s1, s2)
+    assert not torch.allclose(s1, s3)
+    assert not torch.allclose(s1[:, 0], s1[:, 1])  # the K samples of a row differ
+
+
+def test_sample_row_major_order_and_prior_noise() -> None:
+    model = make_wat(make_rnn()).eval()
+    batch = make_batch()
+    k, horizon = 3, 5
+    got = model.sample(batch.history, batch.action, k, horizon, torch.Generator().manual_seed(5))
+    mu, logvar = model.backbone.prior(batch.history, batch.action)
+    eps = torch.randn((B * k, mu.shape[1]), generator=torch.Generator().manual_seed(5))
+    z = mu.repeat_interleave(k, 0) + eps * torch.exp(0.5 * logvar.repeat_interleave(k, 0))
+    ref = model.backbone.decode(
+        batch.history.repeat_interleave(k, 0), batch.action.repeat_interleave(k, 0), z, horizon
+    )
+    torch.testing.assert_close(got, ref.reshape(B, k, horizon, D))
+
+
+def test_weight_keys_are_validated() -> None:
+    with pytest.raises(ValueError, match="smooth"):
+        WAT(
+            backbone=make_rnn(),
+            weights={"rec": 1.0, "last": 1.0, "kl": 1.0},
+            smooth_length=3,
+            smooth_basis=2,
+            smooth_squared=False,
+            rec_reduction="pooled",
+        )
+    with pytest.raises(ValueError, match="extra"):
+        WAT(
+            backbone=make_rnn(),
+            weights={**WEIGHTS, "extra": 1.0},
+            smooth_length=3,
+            smooth_basis=2,
+            smooth_squared=False,
+            rec_reduction="pooled",
+        )
+    with pytest.raises(ValueError, match="rec_reduction"):
+        WAT(
+            backbone=make_rnn(),
+            weights=WEIGHTS,
+            smooth_length=3,
+            smooth_basis=2,
+            smooth_squared=False,
+            rec_reduction="mean",
+        )
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_decoder_depends_on_z(name: str) -> None:
+    backbone = BACKBONES[name]().eval()
+    batch = make_batch()
+    z = torch.randn(B, backbone.nz)
+    y1 = backbone.decode(batch.history, batch.action, z, H)
+    y2 = backbone.decode(batch.history, batch.action, z + 0.5, H)
+    assert y1.shape == (B, H, D)
+    assert not torch.allclose(y1, y2)
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_training_reduces_loss(name: str) -> None:
+    torch.manual_seed(0)
+    model = make_wat(BACKBONES[name]())
+    batch = make_batch(seed=1)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+    def evaluate() -> float:
+        with torch.no_grad():
+            return float(model.loss(batch, torch.Generator().manual_seed(99))[0])
+
+    before = evaluate()
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        loss, _ = model.loss(batch, gen)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = evaluate()
+    assert after < 0.9 * before
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+def test_float64(name: str) -> None:
+    model = make_wat(BACKBONES[name]()).double()
+    batch = make_batch(dtype=torch.float64)
+    total, _ = model.loss(batch, torch.Generator().manual_seed(0))
+    assert total.dtype == torch.float64 and torch.isfinite(total)
+    total.backward()
+    assert all(p.grad is None or p.grad.dtype == torch.float64 for p in model.parameters())
+    samples = model.sample(batch.history, batch.action, 2, 4, torch.Generator().manual_seed(0))
+    assert samples.dtype == torch.float64
+
+
+# ------------------------------------------------------------------------------------------------- RNN
+def test_rnn_official_parameter_count_grab() -> None:
+    backbone = RNNBackbone(n_features=165, n_action=4, nz=128, nh_rnn=128, nh_mlp=[300, 200], use_bn=True)
+    assert sum(p.numel() for p in backbone.parameters()) == 1_162_541
+
+
+def _reference_decode(bb: RNNBackbone, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
+    """The official ``ActVAE.decode`` loop with ``torch.nn.GRUCell`` (batch-first), same parameters."""
+    _, h_n = bb.x_rnn(history)
+    h_x = h_n[0]
+    h_a = bb.act_embed(F.one_hot(action, bb.n_action).to(history.dtype))
+    h = bb.drnn_mlp(h_x)
+    x_last = history[:, -1]
+    y = x_last
+    out = []
+    for _ in range(horizon):
+        h = bb.d_rnn(torch.cat([h_x, h_a, z, y], dim=1), h)
+        y = bb.d_out(bb.d_mlp(h)) + x_last
+        out.append(y)
+    return torch.stack(out, dim=1)
+
+
+def _reference_posterior(bb: RNNBackbone, batch: MotionBatch) -> tuple[Tensor, Tensor]:
+    """Official ``ActVAE.encode`` (posterior half) with ``torch.nn.GRU`` over the whole padded future."""
+    _, h_n = bb.x_rnn(batch.history)
+    out, _ = bb.e_rnn(batch.future)
+    h_y = out[torch.arange(out.shape[0]), batch.end_index]
+    h_a = bb.act_embed(F.one_hot(batch.action, bb.n_action).to(batch.history.dtype))
+    h = bb.e_mlp(torch.cat([h_n[0], h_y, h_a], dim=1))
+    return bb.e_mu(h), bb.e_logvar(h)
+
+
+def _grads(out: Tensor, weight: Tensor, params: list[Tensor]) -> list[Tensor | None]:
+    return list(torch.autograd.grad((out * weight).sum(), params, allow_unused=True))
+
+
+def test_rnn_decoder_matches_grucell_reference() -> None:
+    torch.manual_seed(0)
+    bb = make_rnn().double()
+    batch = make_batch(dtype=torch.float64)
+    z = torch.randn(B, bb.nz, dtype=torch.float64, requires_grad=True)
+    got = bb.decode(batch.history, batch.action, z, H)
+    ref = _reference_decode(bb, batch.history, batch.action, z, H)
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-12)
+    params = [z, *bb.parameters()]
+    w = torch.randn_like(got)
+    for g_got, g_ref in zip(_grads(got, w, params), _grads(ref, w, params), strict=True):
+        assert (g_got is None) == (g_ref is None)
+        if g_got is not None:
+            torch.testing.assert_close(g_got, g_ref, rtol=0, atol=1e-10)
+
+
+def test_rnn_decoder_float32_close_to_reference() -> None:
+    torch.manual_seed(0)
+    bb = make_rnn()
+    batch = make_batch()
+    z = torch.randn(B, bb.nz)
+    torch.testing.assert_close(
+        bb.decode(batch.history, batch.action, z, H),
+        _reference_decode(bb, batch.history, batch.action, z, H),
+        rtol=1e-5,
+        atol=1e-5,
+    )
+
+
+def test_rnn_posterior_matches_reference_and_ignores_tail() -> None:
+    torch.manual_seed(0)
+    bb = make_rnn(use_bn=False).double()
+    batch = make_batch(dtype=torch.float64)
+    mu, logvar = bb.posterior(batch.history, batch.future, batch.end_index, batch.mask, batch.action)
+    mu_r, logvar_r = _reference_posterior(bb, batch)
+    torch.testing.assert_close(mu, mu_r, rtol=0, atol=1e-12)
+    torch.testing.assert_close(logvar, logvar_r, rtol=0, atol=1e-12)
+    params = list(bb.parameters())
+    w = torch.randn_like(mu)
+    for g_got, g_ref in zip(_grads(mu + logvar, w, params), _grads(mu_r + logvar_r, w, params), strict=True):
+        assert (g_got is None) == (g_ref is None)
+        if g_got is not None:
+            torch.testing.assert_close(g_got, g_ref, rtol=0, atol=1e-10)
+    # frames after a row's end_index do not matter; frames up to it (T0 filler included) do
+    future = batch.future.clone()
+    row = 0
+    future[row, int(batch.end_index[row]) + 1 :] += 10.0
+    mu2, _ = bb.posterior(batch.history, future, batch.end_index, batch.mask, batch.action)
+    torch.testing.assert_close(mu2, mu, rtol=0, atol=0)
+    future[row, int(batch.end_index[row])] += 1.0
+    mu3, _ = bb.posterior(batch.history, future, batch.end_index, batch.mask, batch.action)
+    assert not torch.allclose(mu3[row], mu[row])
+
+
+def test_rnn_recurrence_gradcheck() -> None:
+    g = torch.Generator().manual_seed(0)
+
+    def rnd(*shape: int) -> Tensor:
+        return (torch.randn(*shape, generator=g, dtype=torch.float64) * 0.5).requires_grad_()
+
+    b, t_len, nh, width, d = 3, 4, 2, 3, 2
+    ws = _Workspace()  # shared across gradcheck's many forwards and repeated backwards
+    batch_sizes = [3, 3, 2, 1]  # packed layout: row lengths 4, 3, 2
+    assert torch.autograd.gradcheck(
+        lambda x, wi, bi, wh, bh: _PackedGRU.apply(x, wi, bi, wh, bh, batch_sizes, ws, True),
+        (rnd(sum(batch_sizes), d), rnd(3 * nh, d), rnd(3 * nh), rnd(3 * nh, nh), rnd(3 * nh)),
+    )
+    mlp = (rnd(5, nh), rnd(5), rnd(width, 5), rnd(width))
+    assert torch.autograd.gradcheck(
+        lambda gi0, gic, h0, w, bias, wya, wout, c, *m: _DecoderRecurrence.apply(
+            gi0, gic, h0, w, bias, wya, wout, c, t_len, ws, True, *m
+        ),
+        (rnd(b, 3 * nh), rnd(b, 3 * nh), rnd(b, nh), rnd(3 * nh, nh), rnd(3 * nh), rnd(3 * nh, width))
+        + (rnd(d, width), rnd(b, d), *mlp),
+    )
+
+
+def test_rnn_workspace_reuse_is_safe() -> None:
+    """Scratch buffers are reused across steps without changing results or breaking retained graphs."""
+    torch.manual_seed(0)
+    model = make_wat(make_rnn(use_bn=False)).double()
+    batch = make_batch(dtype=torch.float64)
+
+    def grads() -> list[Tensor]:
+        model.zero_grad()
+        loss, _ = model.loss(batch, torch.Generator().manual_seed(0))
+        loss.backward()
+        return [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    first = grads()
+    for _ in range(2):  # now served from the workspace
+        for a, b in zip(first, grads(), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+    with torch.no_grad():  # no-grad calls hand their buffers straight back
+        model.sample(batch.history, batch.action, 2, H, torch.Generator().manual_seed(0))
+    pool = model.backbone._workspace._free
+    assert pool
+    # a retained graph keeps its buffers: backpropagating it again, even after other steps, is exact
+    model.zero_grad()
+    loss, _ = model.loss(batch, torch.Generator().manual_seed(0))
+    loss.backward(retain_graph=True)
+    grads()
+    model.zero_grad()
+    loss.backward()
+    for a, b in zip(first, [p.grad for p in model.parameters() if p.grad is not None], strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # a graph dropped without backward hands its buffers back
+    n_free = len(pool)
+    loss, _ = model.loss(batch, torch.Generator().manual_seed(0))
+    assert len(model.backbone._workspace._free) < n_free
+    del loss
+    gc.collect()
+    assert len(model.backbone._workspace._free) == n_free
+
+
+# ------------------------------------------------------------------------------------------ Transformer
+def test_transformer_requires_nz_equal_d_model() -> None:
+    with pytest.raises(ValueError, match="nz == d_model"):
+        TransformerBackbone(
+            n_features=D, n_action=A, nz=4, d_model=8, n_head=2, n_layer=1, d_ff=8, dropout=0.0, max_len=32
+        )
+
+
+def test_transformer_posterior_ignores_masked_future_frames() -> None:
+    torch.manual_seed(0)
+    bb = make_transformer().eval()
+    batch = make_batch()
+    row = 1  # a pseudo-transition row: mask is 0 on its T0 filler frames and after end_index + P
+    masked = (batch.mask[row] == 0).nonzero().flatten()
+    visible = (batch.mask[row] == 1).nonzero().flatten()
+    assert masked.numel() >= 2 and visible.numel() >= 1 and int(masked[0]) == 0
+    mu, logvar = bb.posterior(batch.history, batch.future, batch.end_index, batch.mask, batch.action)
+    future = batch.future.clone()
+    future[row, masked] += 5.0
+    mu2, logvar2 = bb.posterior(batch.history, future, batch.end_index, batch.mask, batch.action)
+    torch.testing.assert_close(mu2, mu, rtol=0, atol=1e-6)
+    torch.testing.assert_close(logvar2, logvar, rtol=0, atol=1e-6)
+    future[row, visible[0]] += 1.0
+    mu3, _ = bb.posterior(batch.history, future, batch.end_index, batch.mask, batch.action)
+    assert not torch.allclose(mu3[row], mu[row], atol=1e-4)
+    torch.testing.assert_close(mu3[0], mu[0], rtol=0, atol=1e-6)  # other rows are untouched
+
+
+def test_decoder_attention_mask_pattern() -> None:
+    n_cond, n_his, horizon = 2, 3, 4
+    mask = decoder_attention_mask(n_cond, n_his, horizon, None)
+    length = n_cond + n_his + horizon
+    prefix = n_cond + n_his
+    assert mask.shape == (length, length) and mask.dtype == torch.bool
+    for i in range(length):
+        for j in range(length):
+            if i < prefix:
+                allowed = j < prefix  # condition + history rows see condition + history only
+            else:
+                allowed = j < prefix or j <= i  # future row t sees the prefix and future <= t
+            assert bool(mask[i, j]) == (not allowed), (i, j)
+
+
+def test_transformer_decoder_is_causal() -> None:
+    """Perturbing the decoder input at future position t changes outputs >= t only."""
+    torch.manual_seed(0)
+    bb = make_transformer().eval()
+    batch = make_batch()
+    z = torch.randn(B, bb.nz)
+    base = bb.decode(batch.history, batch.action, z, H)
+    t = 5
+
+    def perturb(_module: nn.Module, _inputs: tuple[Tensor, ...], output: Tensor) -> Tensor:
+        out = output.clone()
+        out[:, N + t] += 3.0
+        return out
+
+    handle = bb.dec_pe.register_forward_hook(perturb)
+    try:
+        changed = bb.decode(batch.history, batch.action, z, H)
+    finally:
+        handle.remove()
+    torch.testing.assert_close(changed[:, :t], base[:, :t], rtol=0, atol=1e-6)
+    assert not torch.allclose(changed[:, t], base[:, t], atol=1e-4)

@@ -1,0 +1,146 @@
+"""End-to-end: the entry point trains, evaluates, tracks, skips finished runs, resumes bitwise, fails cleanly."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import compose_cfg
+
+from wat.run import run
+from wat.train import NonFiniteLossError
+
+FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
+        "dataset.classifier.steps_per_epoch=2"]
+
+
+def _cfg(tmp: Path, extra: list[str]) -> object:
+    return compose_cfg([f"paths.output_dir={tmp / 'out'}", f"paths.data_dir={tmp / 'data'}", *FAST, *extra])
+
+
+def _runs(tmp: Path) -> object:
+    """All runs of the test's store as a DataFrame (client API: no global MLflow state between tests)."""
+    import pandas as pd
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient("sqlite:///" + str(tmp / "out" / "mlflow.db"))
+    exp = client.get_experiment_by_name("wat")
+    rows = []
+    for r in client.search_runs([exp.experiment_id]):
+        rows.append({"run_id": r.info.run_id, "status": r.info.status,
+                     **{f"tags.{k}": v for k, v in r.data.tags.items()},
+                     **{f"params.{k}": v for k, v in r.data.params.items()},
+                     **{f"metrics.{k}": v for k, v in r.data.metrics.items()}})
+    return pd.DataFrame(rows)
+
+
+def test_run_tracks_and_skips_finished(tmp_path: Path) -> None:
+    m = run(_cfg(tmp_path, []))
+    for key in ("train_loss", "val_loss", "div", "div_w", "ade", "ade_w", "div_std", "pred_len"):
+        assert key in m and m[key] == m[key]  # present and not NaN
+    runs = _runs(tmp_path)
+    assert len(runs) == 1
+    r = runs.iloc[0]
+    assert r["status"] == "FINISHED"
+    for tag in ("dataset", "method", "backbone", "ablation", "seed", "config_hash", "git_sha"):
+        assert r[f"tags.{tag}"]
+    assert r["tags.ablation"] == "both" and r["params.dataset.sampler.padding"] == "20"
+    assert r["metrics.div_w"] == pytest.approx(m["div_w"])
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient("sqlite:///" + str(tmp_path / "out" / "mlflow.db"))
+    hist = client.get_metric_history(r["run_id"], "train_loss")
+    assert [h.step for h in hist] == [0, 1]  # one value per epoch
+    arts = {a.path for a in client.list_artifacts(r["run_id"])}
+    assert {"config.yaml", "last.pt"} <= arts
+    # same command again: not retrained, same metrics, no new run
+    assert run(_cfg(tmp_path, [])) == m
+    assert len(_runs(tmp_path)) == 1
+
+
+def _weights(tmp: Path) -> dict[str, torch.Tensor]:
+    (ck,) = list((tmp / "out" / "runs").rglob("last.pt"))
+    return torch.load(ck, weights_only=False)["model"]
+
+
+def test_resume_is_bitwise_identical(tmp_path: Path) -> None:
+    extra = ["tracking=none", "trainer.epochs=4", "trainer.epochs_fix=2", "trainer.checkpoint_every=1"]
+    run(_cfg(tmp_path / "a", extra))
+    ref = _weights(tmp_path / "a")
+
+    class Crash(RuntimeError):
+        pass
+
+    def crash(epoch: int, metrics: object) -> None:
+        if epoch == 1:
+            raise Crash
+
+    with pytest.raises(Crash):
+        run(_cfg(tmp_path / "b", extra), callbacks=[crash])
+    assert not list((tmp_path / "b" / "out" / "runs").rglob("metrics.json"))  # not marked finished
+    run(_cfg(tmp_path / "b", extra))  # the same command again resumes at epoch 2
+    got = _weights(tmp_path / "b")
+    assert set(got) == set(ref)
+    for k in ref:
+        assert torch.equal(got[k], ref[k]), k
+
+
+def test_non_finite_loss_marks_run_failed(tmp_path: Path) -> None:
+    with pytest.raises(NonFiniteLossError, match="epoch 0, step 0"):
+        run(_cfg(tmp_path, ["dataset.weights.rnn.rec=nan"]))
+    r = _runs(tmp_path).iloc[0]
+    assert r["status"] == "FAILED" and "non-finite" in r["tags.error"]
+    assert not list((tmp_path / "out" / "runs").rglob("metrics.json"))
+
+
+def _cli(tmp: Path, args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
+    env = {**os.environ, "WAT_OUTPUT_DIR": str(tmp / "out"), "WAT_DATA_DIR": str(tmp / "data")}
+    return subprocess.run([sys.executable, "-m", "wat.run", *args], cwd=tmp, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_bad_input_is_one_line_and_exit_1(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["dataset=grab", *FAST])
+    assert p.returncode == 1
+    errors = [ln for ln in p.stderr.splitlines() + p.stdout.splitlines() if "ERROR" in ln]
+    assert len(errors) == 1 and "grab_100_501_wact_candi_train.npz" in errors[0] and "dataset.file" in errors[0]
+    assert not (tmp_path / "out" / "mlflow.db").exists()  # nothing written
+
+
+@pytest.mark.slow
+def test_multirun_ablation_all_under_one_parent(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["-m", "ablation=all", *FAST, "trainer.epochs=1", "trainer.epochs_fix=0"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = _runs(tmp_path)
+    parent = runs[runs["tags.kind"] == "multirun"]
+    children = runs[runs["tags.kind"] != "multirun"]
+    assert len(parent) == 1
+    assert sorted(children["tags.ablation"]) == sorted(
+        ["both", "gt_transi", "gt_transi_weakly_sup", "no_padding", "no_weakly_sup"])
+    assert (children["tags.mlflow.parentRunId"] == parent["run_id"].iloc[0]).all()
+    assert (children["status"] == "FINISHED").all()
+
+
+@pytest.mark.slow
+def test_joblib_launcher_parallel_seeds(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "seed=0,1", *FAST,
+                        "trainer.epochs=1", "trainer.epochs_fix=0"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    runs = _runs(tmp_path)
+    children = runs[runs["tags.kind"] != "multirun"]
+    assert sorted(children["tags.seed"]) == ["0", "1"] and children["tags.mlflow.parentRunId"].notna().all()
+    metrics = sorted((tmp_path / "out" / "runs").rglob("metrics.json"))
+    assert len(metrics) == 2 and all(json.loads(m.read_text())["div"] > 0 for m in metrics)
+
+
+@pytest.mark.slow
+def test_submitit_local_launcher(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["-m", "hydra/launcher=slurm_local", *FAST, "trainer.epochs=1", "trainer.epochs_fix=0",
+                        "tracking=none"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert len(list((tmp_path / "out" / "runs").rglob("metrics.json"))) == 1

@@ -1,0 +1,41 @@
+"""Config helpers: OmegaConf resolvers (registered by one explicit call), hashing, the ``all`` sweep keyword."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from omegaconf import OmegaConf
+
+# Config subtrees that do not change what a run computes (where it logs, how it prints).
+NON_SEMANTIC = ("tracking", "paths", "hydra")
+NON_SEMANTIC_TRAINER = ("progress", "threads", "checkpoint_every")
+
+
+def register_resolvers() -> None:
+    """Register ``${wat_len:list}`` (idempotent). Called by the entry points and the tests."""
+    if not OmegaConf.has_resolver("wat_len"):
+        OmegaConf.register_new_resolver("wat_len", lambda x: len(x))
+
+
+def config_hash(resolved: Mapping[str, Any]) -> str:
+    """Hash of everything that determines a run's result (not where it logs or how it prints)."""
+    sem = {k: v for k, v in resolved.items() if k not in NON_SEMANTIC}
+    if isinstance(sem.get("trainer"), Mapping):
+        sem["trainer"] = {k: v for k, v in sem["trainer"].items() if k not in NON_SEMANTIC_TRAINER}
+    return hashlib.sha256(json.dumps(sem, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+
+def expand_all(argv: Sequence[str]) -> list[str]:
+    """Rewrite ``group=all`` into Hydra's ``group=glob(*)`` (Hydra has no ``all`` keyword).
+
+    ``python -m wat.run -m ablation=all`` then sweeps every option of the ``ablation`` group.
+    """
+    out = []
+    for a in argv:
+        if not a.startswith("-") and "=" in a and a.split("=", 1)[1] == "all" and "." not in a.split("=", 1)[0]:
+            a = a.split("=", 1)[0] + "=glob(*)"
+        out.append(a)
+    return out

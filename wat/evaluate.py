@@ -1,0 +1,181 @@
+"""Evaluation: sample futures for test histories, stop them (eq. 8), score them (eq. 10–12).
+
+Protocol per evaluation seed (official structure, ``wat-reference.md`` §5.1): for every action, draw
+``histories_per_action`` test histories (random start in the first 10 % as in training), condition
+each on **every** action label and draw ``k`` futures from the learned prior over the full horizon.
+Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshold of the dataset,
+``min_len`` counted with the history). Metrics, averaged over (history, label) groups:
+
+* ``div`` (eq. 10): per-frame pairwise distance over the first ``max_len - t_his`` future frames of the
+  full-length predictions (the padding frames excluded, as the official code);
+* ``div_w`` (eq. 11): pairwise exact-DTW distance of the stopped samples, cost / path length;
+* ``ade`` / ``ade_w`` (eq. 12): over the samples drawn with the GT label, the best per-frame error
+  against the GT future (first ``T`` frames), and the best DTW error of the stopped samples;
+* ``acc`` (×100): share of samples the perception classifier (``wat.perception``) assigns to their
+  conditioning label, reading ``[X; Ŷ]`` at the stop frame; ``fid_tr`` / ``fid_te`` (eq. 9): Fréchet
+  distance of the pooled generated features to the GT train / test statistics ("paper" mode: the
+  official non-centred second moment on both sides; "standard": centred covariances);
+* ``pred_len``: mean predicted future length; ``stopped``: share of samples that stop before ``T_max``.
+
+Table 4 (``evaluate_chains``): sequences of ``chain_steps`` random labels per history; step ``s``
+conditions on the last ``t_his`` frames of step ``s - 1``'s prediction cut at its stop frame (step 1:
+the GT history); each of the ``k`` chains continues its own sample; the metrics above (not ADE) are
+computed per step on that step's segment, its classifier input being its ``t_his``-frame history
+followed by the new segment. Reported as ``step<s>_<metric>``.
+
+Each metric is reported as the mean over seeds (``<name>``) and the std over seeds (``<name>_std``,
+``np.std`` ddof 0 like the official CSV).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from wat.data.dataset import MotionDataset
+from wat.metrics import (
+    ade,
+    ade_dtw,
+    diversity,
+    diversity_dtw,
+    feature_statistics,
+    frechet_distance,
+    mean_std,
+    stop_frames,
+    stop_lengths,
+)
+from wat.models.classifier import classify
+from wat.models.predictor import Predictor
+from wat.perception import Perception
+
+
+def draw_histories(ds: MotionDataset, per_action: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
+    """``per_action`` (action index, sequence from its start frame) draws per action, official random start."""
+    out = []
+    for ai, a in enumerate(ds.actions):
+        seqs = ds.sequences[a]
+        for _ in range(per_action):
+            s = seqs[int(rng.integers(len(seqs)))]
+            start = int(rng.integers(len(s) // 10 - ds.t_his)) if len(s) // 10 > ds.t_his else 0
+            out.append((ai, s[start:]))
+    return out
+
+
+@torch.no_grad()
+def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
+                  dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
+    """All metrics for one evaluation seed (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    t_his, n_act, k = test.t_his, len(test.actions), int(ev["k"])
+    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
+    div_frames = int(ds["max_len"]) - t_his
+    hist = draw_histories(test, int(ev["histories_per_action"]), rng)
+    acc: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
+    feats: list[torch.Tensor] = []
+    hits: list[torch.Tensor] = []
+    model.eval()
+    bh = int(ev["batch_histories"])
+    for i in range(0, len(hist), bh):
+        chunk = hist[i : i + bh]
+        x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(dtype)  # (b, t_his, D)
+        b = len(chunk)
+        xr = x.repeat_interleave(n_act, dim=0)  # (b*A, t_his, D): every history with every label
+        labels = torch.arange(n_act).repeat(b)  # (b*A,)
+        y = model.sample(xr, labels, k, horizon, gen)  # (b*A, K, H, D)
+        full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
+        stop = stop_frames(full.flatten(0, 1), int(ds["stop"]["window"]), float(ds["stop"]["threshold"]),
+                           int(ds["min_len"]))
+        lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
+        acc["div"] += diversity(y[:, :, :div_frames]).tolist()
+        acc["div_w"] += diversity_dtw(y, lens, backend=str(ev["dtw_backend"])).tolist()
+        if perception is not None:
+            f, ok = _perceive(perception, full.flatten(0, 1), stop, labels.repeat_interleave(k))
+            feats.append(f)
+            hits.append(ok)
+        acc["pred_len"] += lens.float().mean(1).tolist()
+        acc["stopped"] += (lens < horizon).float().mean(1).tolist()
+        gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
+        gt = [torch.from_numpy(s[t_his:]).to(dtype) for _, s in chunk]
+        gt_len = torch.tensor([len(g) for g in gt])
+        gt_pad = torch.zeros(b, int(gt_len.max()), y.shape[-1], dtype=dtype)
+        for j, g in enumerate(gt):
+            gt_pad[j, : len(g)] = g
+        y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
+        acc["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
+        acc["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
+    out = {m: float(np.mean(v)) for m, v in acc.items()}
+    if perception is not None:
+        out.update(_distribution_scores(perception, torch.cat(feats), torch.cat(hits)))
+    return out
+
+
+def _perceive(p: Perception, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames."""
+    dt = next(p.model.parameters()).dtype
+    f, logits = classify(p.model, motion.to(dt), stop, 512)
+    return f, logits.argmax(1) == label
+
+
+def _distribution_scores(p: Perception, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
+    mu, sigma = feature_statistics(feats, centered=p.centered)
+    return {"acc": 100.0 * float(hits.float().mean()),
+            "fid_tr": frechet_distance(mu, sigma, *p.gt["train"]),
+            "fid_te": frechet_distance(mu, sigma, *p.gt["test"])}
+
+
+@torch.no_grad()
+def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
+                    dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
+    """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
+    rng = np.random.default_rng([seed, 4])
+    gen = torch.Generator().manual_seed(seed + 4)
+    t_his, n_act, k, steps = test.t_his, len(test.actions), int(ev["k"]), int(ev["chain_steps"])
+    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
+    div_frames = int(ds["max_len"]) - t_his
+    window, thr, min_len = int(ds["stop"]["window"]), float(ds["stop"]["threshold"]), int(ds["min_len"])
+    hist = draw_histories(test, int(ev["chain_histories_per_action"]), rng)
+    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(dtype)  # (B, t_his, D)
+    b = len(hist)
+    labels = torch.from_numpy(rng.integers(n_act, size=(b, steps)))  # (B, S) random label sequences
+    cur = x.repeat_interleave(k, dim=0)  # (B*K, t_his, D): chain histories
+    out: dict[str, float] = {}
+    model.eval()
+    for s in range(steps):
+        lab = labels[:, s].repeat_interleave(k)  # (B*K,)
+        y = model.sample(cur, lab, 1, horizon, gen)[:, 0]  # (B*K, H, D): one continuation per chain
+        full = torch.cat([cur, y], dim=1)  # (B*K, t_his+H, D)
+        stop = stop_frames(full, window, thr, min_len)
+        lens = stop_lengths(stop, t_his).view(b, k)
+        yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
+        res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
+               "div_w": float(diversity_dtw(yk, lens, backend=str(ev["dtw_backend"])).mean()),
+               "pred_len": float(lens.float().mean())}
+        if perception is not None:
+            f, ok = _perceive(perception, full, stop, lab)
+            res.update(_distribution_scores(perception, f, ok))
+        out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
+        idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (B*K, t_his) frames up to the stop
+        cur = torch.gather(full, 1, idx[:, :, None].expand(-1, -1, full.shape[-1]))
+    return out
+
+
+def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any],
+             dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
+    """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``)."""
+    per_seed = {}
+    for s in ev["seeds"]:
+        per_seed[s] = evaluate_seed(model, test, ev, ds, int(s), dtype, perception)
+        if int(ev["chain_steps"]) > 0:
+            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, perception))
+    out: dict[str, float] = {}
+    for m in next(iter(per_seed.values())):
+        mean, std = mean_std([v[m] for v in per_seed.values()])
+        out[m], out[f"{m}_std"] = mean, std
+        for s, v in per_seed.items():
+            out[f"{m}_seed{s}"] = v[m]
+    return out

@@ -1,0 +1,27 @@
+"""Pure evaluation metrics of WAT (paper §3.3 eq. 8, §4.2 eq. 9–12; wat-reference §5)."""
+
+from wat.metrics.accuracy import accuracy
+from wat.metrics.ade import ade, ade_dtw
+from wat.metrics.diversity import diversity, diversity_dtw
+from wat.metrics.dtw import dtw, dtw_fastdtw
+from wat.metrics.fid import feature_statistics, frechet_distance
+from wat.metrics.stats import ci95, format_mean_std, mean_std
+from wat.metrics.stop import stop_frames, stop_lengths, window_variance
+
+__all__ = [
+    "accuracy",
+    "ade",
+    "ade_dtw",
+    "ci95",
+    "diversity",
+    "diversity_dtw",
+    "dtw",
+    "dtw_fastdtw",
+    "feature_statistics",
+    "format_mean_std",
+    "frechet_distance",
+    "mean_std",
+    "stop_frames",
+    "stop_lengths",
+    "window_variance",
+]

@@ -1,0 +1,466 @@
+"""The evaluation action classifier behind Acc and FID (official ``ActClassifier``; reference spec §3.2, §5.3).
+
+Architecture (the official "perception" network, ``models/motion_pred.py``):
+
+* ``x_rnn``: one-layer unidirectional ``torch.nn.GRU(n_features, nh_rnn)`` over the *whole* sequence
+  (history + prediction) from a zero state;
+* the GRU output is read at ONE frame per row, the frame where the motion stops (``stop``; the official
+  code passes it as a one-hot ``fn`` mask over time).  The GRU is causal, so later frames are ignored;
+* ``c_mlp``: per hidden size ``Linear -> (BatchNorm1d) -> ReLU -> (Dropout)``; its output (post-ReLU,
+  ``nh_mlp[-1]`` = 200) is the perception feature used for FID;
+* ``c_out``: ``Linear(nh_mlp[-1] -> n_action)``; softmax of it = class probabilities, argmax = Acc.
+
+Official checkpoint layouts (``classifier_epochN.p``, a plain ``pickle.dump`` of
+``{'model_dict': state_dict, 'meta': {'std': None, 'mean': None}}``, *not* a ``torch.save`` file):
+
+* GRAB / NTU / HumanAct12: ``c_mlp.affine_layers.{i}.{weight,bias}`` (each layer a bare ``Linear``), float64;
+* BABEL: ``c_mlp.affine_layers.{i}.0`` = Linear, ``c_mlp.affine_layers.{i}.1`` = BatchNorm1d (with running
+  stats), trained with Dropout(0.1) after every ReLU (no parameters, so invisible in the keys), float32.
+
+The official repository has no classifier training script; :func:`train_classifier` follows the
+classifier configs (Adam, the official linear-decay schedule, cross-entropy).
+"""
+
+from __future__ import annotations
+
+import pickle
+import re
+import zipfile
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+from tqdm import tqdm
+
+__all__ = [
+    "ActionClassifier",
+    "BatchSampler",
+    "ClassifierFileError",
+    "classify",
+    "load_gt_statistics",
+    "train_classifier",
+]
+
+_BABEL_DROPOUT = 0.1
+"""Dropout of the official BN-layout (BABEL) classifier; not recoverable from a state dict."""
+
+_MLP_KEY = re.compile(r"^c_mlp\.affine_layers\.(\d+)\.(0\.)?weight$")
+
+
+class ClassifierFileError(ValueError):
+    """A missing or malformed classifier checkpoint or GT-statistics file (one-line message)."""
+
+
+def _one_line(exc: BaseException) -> str:
+    """First line of an exception's message (keeps our errors one line long)."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}"
+
+
+class _ClassifierMLP(nn.Module):
+    """The official ``models/mlp.py`` MLP with ReLU: ``Linear -> (BatchNorm1d) -> ReLU -> (Dropout)`` per layer.
+
+    The submodule paths (``affine_layers.{i}`` a ``Linear``, or ``affine_layers.{i}.0`` / ``.1`` a
+    ``Linear`` / ``BatchNorm1d`` pair) match the official state-dict keys exactly.
+    """
+
+    def __init__(self, *, in_dim: int, hidden: list[int], use_bn: bool, dropout: float) -> None:
+        """Build the MLP.
+
+        Args:
+            in_dim: input features.
+            hidden: sizes of the layers (non-empty); the output dimension is ``hidden[-1]``.
+            use_bn: each layer is ``Sequential(Linear, BatchNorm1d)`` instead of a bare ``Linear``.
+            dropout: dropout probability after every ReLU (0 disables it).
+        """
+        super().__init__()
+        if not hidden:
+            raise ValueError("the classifier MLP needs at least one hidden size")
+        layers: list[nn.Module] = []
+        last = in_dim
+        for nh in hidden:
+            layers.append(nn.Sequential(nn.Linear(last, nh), nn.BatchNorm1d(nh)) if use_bn else nn.Linear(last, nh))
+            last = nh
+        self.affine_layers = nn.ModuleList(layers)
+        self.drop: nn.Module = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Apply the layers.
+
+        Args:
+            x: ``(B, in_dim)``.
+
+        Returns:
+            ``(B, hidden[-1])`` post-ReLU (and post-dropout in training mode) activations.
+        """
+        for layer in self.affine_layers:
+            x = self.drop(torch.relu(layer(x)))
+        return x
+
+
+class ActionClassifier(nn.Module):
+    """The official WAT action classifier ("perception" network) with a batch-first API.
+
+    Attributes:
+        n_features: pose dimension ``D`` of the input motion.
+        n_action: number of classes.
+        nh_rnn: GRU hidden size.
+        nh_mlp: MLP layer sizes; ``nh_mlp[-1]`` is the FID feature dimension.
+        use_bn: BatchNorm1d after each MLP Linear (BABEL layout).
+        dropout: dropout after each MLP ReLU (training mode only).
+    """
+
+    def __init__(self, *, n_features: int, n_action: int, nh_rnn: int, nh_mlp: list[int], use_bn: bool,
+                 dropout: float) -> None:
+        """Build the classifier (PyTorch's default initialisation, from torch's global generator).
+
+        Args:
+            n_features: pose dimension ``D`` (GRAB 165, NTU 72, HumanAct12 66, BABEL 60).
+            n_action: number of action classes.
+            nh_rnn: GRU hidden size (official 128).
+            nh_mlp: MLP layer sizes (official ``[300, 200]``).
+            use_bn: BatchNorm1d after each MLP Linear (official: BABEL only).
+            dropout: dropout probability after each MLP ReLU (official: 0.1 for BABEL, else 0).
+        """
+        super().__init__()
+        if n_features < 1 or n_action < 1 or nh_rnn < 1 or not nh_mlp or min(nh_mlp) < 1:
+            raise ValueError(f"bad classifier dims: n_features={n_features}, n_action={n_action}, "
+                             f"nh_rnn={nh_rnn}, nh_mlp={nh_mlp}")
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout}")
+        self.n_features = int(n_features)
+        self.n_action = int(n_action)
+        self.nh_rnn = int(nh_rnn)
+        self.nh_mlp = [int(h) for h in nh_mlp]
+        self.use_bn = bool(use_bn)
+        self.dropout = float(dropout)
+        self.x_rnn = nn.GRU(self.n_features, self.nh_rnn, 1)
+        self.c_mlp = _ClassifierMLP(in_dim=self.nh_rnn, hidden=self.nh_mlp, use_bn=self.use_bn, dropout=self.dropout)
+        self.c_out = nn.Linear(self.nh_mlp[-1], self.n_action)
+
+    @property
+    def feature_dim(self) -> int:
+        """Dimension of the FID feature (``nh_mlp[-1]``)."""
+        return self.nh_mlp[-1]
+
+    def features(self, motion: Tensor, stop: Tensor) -> Tensor:
+        """Perception features: the MLP output at each row's stop frame.
+
+        The input is cast to the model's dtype and device.  Only frames ``<= stop[b]`` influence row ``b``.
+
+        Args:
+            motion: ``(B, T, D)`` full sequences (history followed by the prediction).
+            stop: ``(B,)`` integer index (``0 <= stop < T``) of the frame where each motion stops.
+
+        Returns:
+            ``(B, nh_mlp[-1])`` post-ReLU features, in the model's dtype.
+        """
+        if motion.dim() != 3 or motion.shape[-1] != self.n_features:
+            raise ValueError(f"motion must be (B, T, {self.n_features}), got {tuple(motion.shape)}")
+        b, t = motion.shape[0], motion.shape[1]
+        if stop.shape != (b,) or stop.is_floating_point() or stop.is_complex():
+            raise ValueError(f"stop must be an integer tensor of shape ({b},), got {stop.dtype} {tuple(stop.shape)}")
+        w = self.c_out.weight
+        if b == 0:
+            return w.new_zeros((0, self.feature_dim))
+        stop = stop.to(device=w.device, dtype=torch.long)
+        lo, hi = int(stop.min()), int(stop.max())
+        if lo < 0 or hi >= t:
+            raise ValueError(f"stop indices must lie in [0, {t - 1}], got [{lo}, {hi}]")
+        x = motion[:, : hi + 1].to(device=w.device, dtype=w.dtype).transpose(0, 1)  # (T', B, D), causal GRU
+        h, _ = self.x_rnn(x)  # (T', B, nh_rnn)
+        h = h[stop, torch.arange(b, device=w.device)]  # (B, nh_rnn)
+        return self.c_mlp(h)
+
+    def forward(self, motion: Tensor, stop: Tensor) -> Tensor:
+        """Class logits (softmax of them = the official class probabilities).
+
+        Args:
+            motion: ``(B, T, D)`` full sequences.
+            stop: ``(B,)`` integer stop frame per row.
+
+        Returns:
+            ``(B, n_action)`` logits.
+        """
+        return self.c_out(self.features(motion, stop))
+
+    @classmethod
+    def from_wat_checkpoint(cls, path: str | Path, *, n_action: int | None = None) -> ActionClassifier:
+        """Load an official ``classifier_epochN.p`` checkpoint strictly, inferring every dim from it.
+
+        Warning:
+            The official checkpoints are Python pickles (and ``torch.save`` files are too): unpickling
+            can run arbitrary code.  Only load a path the user names explicitly, from a source they trust.
+
+        Infers ``n_features`` and ``nh_rnn`` from ``x_rnn.weight_ih_l0`` (``(3 nh_rnn, D)``), ``nh_mlp`` and
+        the layout (bare ``Linear`` = ``affine_layers.i`` vs the BABEL ``Linear``/``BatchNorm1d`` pair =
+        ``affine_layers.i.0``/``.1``) from the ``c_mlp`` keys, ``n_action`` from ``c_out.weight``, and the
+        dtype from the GRU weights (float64, BABEL float32).  Dropout cannot be read from a state dict:
+        the BN layout gets the official BABEL 0.1, the plain layout 0 (irrelevant in eval mode).
+        Both plain pickles (the official files) and ``torch.save`` files holding the same dict are read.
+
+        Args:
+            path: the checkpoint file.
+            n_action: if given, the number of classes the caller expects (checked against the file).
+
+        Returns:
+            The classifier on CPU, in the checkpoint's dtype, in eval mode.
+
+        Raises:
+            ClassifierFileError: missing/unreadable file, no ``model_dict``, or keys/shapes that do not
+                form the official architecture.
+        """
+        path = Path(path)
+        sd = _state_dict_from_file(path)
+        dims = _infer_dims(sd, path)
+        if n_action is not None and n_action != dims["n_action"]:
+            raise ClassifierFileError(f"{path}: checkpoint has {dims['n_action']} actions, expected {n_action}")
+        dtype = sd["x_rnn.weight_ih_l0"].dtype
+        with torch.device("meta"):  # no initialisation work and no draw from the global generator
+            model = cls(**dims)
+        expected = model.state_dict()
+        missing = sorted(set(expected) - set(sd))
+        unexpected = sorted(set(sd) - set(expected))
+        if missing or unexpected:
+            raise ClassifierFileError(f"{path}: state dict does not match the official classifier layout "
+                                      f"(missing keys: {_short(missing)}; unexpected keys: {_short(unexpected)})")
+        bad = [f"{k} {tuple(sd[k].shape)} != {tuple(v.shape)}" for k, v in expected.items()
+               if tuple(sd[k].shape) != tuple(v.shape)]
+        if bad:
+            raise ClassifierFileError(f"{path}: unexpected tensor shapes: {_short(bad)}")
+        model = model.to_empty(device="cpu").to(dtype=dtype)
+        try:
+            model.load_state_dict(sd, strict=True)
+        except RuntimeError as exc:  # pragma: no cover - guarded by the checks above
+            raise ClassifierFileError(f"{path}: strict load failed ({_one_line(exc)})") from exc
+        return model.eval()
+
+
+def _short(items: list[str], n: int = 4) -> str:
+    """Comma-separated list, truncated after ``n`` items."""
+    if not items:
+        return "none"
+    head = ", ".join(items[:n])
+    return head if len(items) <= n else f"{head}, ... ({len(items)} in all)"
+
+
+def _state_dict_from_file(path: Path) -> dict[str, Tensor]:
+    """The ``model_dict`` of a checkpoint file (plain pickle or ``torch.save``), validated to be tensors."""
+    if not path.is_file():
+        raise ClassifierFileError(f"classifier checkpoint not found: {path} (the official files are "
+                                  "classifier_epochN.p in the WAT release; pass their path)")
+    try:
+        if zipfile.is_zipfile(path):
+            obj: Any = torch.load(path, map_location="cpu", weights_only=False)
+        else:
+            with path.open("rb") as f:
+                obj = pickle.load(f)  # the official files: pickle.dump of the checkpoint dict
+            if isinstance(obj, int):  # legacy (pre-1.6, non-zip) torch.save: starts with a pickled magic number
+                obj = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # unpickling raises many types; report them all the same way
+        raise ClassifierFileError(f"{path}: not a readable checkpoint ({_one_line(exc)})") from exc
+    if not isinstance(obj, Mapping) or "model_dict" not in obj:
+        what = f"a dict with keys {_short(sorted(map(str, obj)))}" if isinstance(obj, Mapping) else type(obj).__name__
+        raise ClassifierFileError(f"{path}: not a WAT checkpoint (expected a dict with 'model_dict', got {what})")
+    meta = obj.get("meta")
+    if isinstance(meta, Mapping) and any(meta.get(k) is not None for k in ("mean", "std")):
+        raise ClassifierFileError(f"{path}: checkpoint carries input normalisation (meta mean/std), which the "
+                                  "official classifiers do not use and this loader does not apply")
+    sd = obj["model_dict"]
+    if not isinstance(sd, Mapping) or not all(isinstance(v, Tensor) for v in sd.values()):
+        raise ClassifierFileError(f"{path}: 'model_dict' is not a state dict of tensors")
+    return {str(k): v for k, v in sd.items()}
+
+
+def _infer_dims(sd: Mapping[str, Tensor], path: Path) -> dict[str, Any]:
+    """Constructor kwargs of :class:`ActionClassifier` read off an official state dict's shapes."""
+    for k in ("x_rnn.weight_ih_l0", "x_rnn.weight_hh_l0", "c_out.weight"):
+        if k not in sd:
+            raise ClassifierFileError(f"{path}: missing key '{k}' (not an official WAT classifier state dict)")
+    w_ih, w_hh, w_out = sd["x_rnn.weight_ih_l0"], sd["x_rnn.weight_hh_l0"], sd["c_out.weight"]
+    if w_ih.dim() != 2 or w_ih.shape[0] % 3 or w_hh.shape != (w_ih.shape[0], w_ih.shape[0] // 3):
+        raise ClassifierFileError(f"{path}: GRU weights {tuple(w_ih.shape)} / {tuple(w_hh.shape)} are not a "
+                                  "one-layer GRU's (3 h, D) / (3 h, h)")
+    layers: dict[int, tuple[bool, int]] = {}
+    for k, v in sd.items():
+        m = _MLP_KEY.match(k)
+        if m:
+            layers[int(m.group(1))] = (m.group(2) is not None, int(v.shape[0]))
+    if sorted(layers) != list(range(len(layers))) or not layers:
+        raise ClassifierFileError(f"{path}: c_mlp.affine_layers indices {sorted(layers)} are not 0..L-1")
+    bn = {b for b, _ in layers.values()}
+    if len(bn) != 1:
+        raise ClassifierFileError(f"{path}: c_mlp mixes plain and Linear/BatchNorm layer layouts")
+    use_bn = bn.pop()
+    if w_out.dim() != 2:
+        raise ClassifierFileError(f"{path}: c_out.weight has shape {tuple(w_out.shape)}, expected (A, F)")
+    return {"n_features": int(w_ih.shape[1]), "n_action": int(w_out.shape[0]), "nh_rnn": int(w_hh.shape[1]),
+            "nh_mlp": [layers[i][1] for i in range(len(layers))], "use_bn": use_bn,
+            "dropout": _BABEL_DROPOUT if use_bn else 0.0}
+
+
+def load_gt_statistics(path: str | Path) -> dict[str, Any]:
+    """Read an official ground-truth feature file ``gt_features_{train,test}.npz``.
+
+    The file (``np.load(f, allow_pickle=True)['data'].item()``; a pickle: only load a path the user
+    names) holds ``mu``, ``cov``, an overall ``accuracy`` and one dict per action name with ``feat``,
+    ``label_est`` (softmax probabilities), ``label_gt`` and ``accuracy``.
+
+    Note:
+        ``cov`` is the official **non-centred second moment** ``feats.T @ feats / N`` (``E[f f^T]``), not
+        the covariance; the official FID builds the generated statistics the same way, so use it with
+        ``wat.metrics.fid`` in ``centered=False`` ("paper") mode.  For the standard FID compute the
+        covariance from ``feats``.
+
+    Args:
+        path: the ``.npz`` file.
+
+    Returns:
+        ``{"mu": (F,), "cov": (F, F), "feats": (N, F), "labels": (N,) int64, "probs": (N, A),
+        "actions": list of action names, "accuracy": float in [0, 1]}``; arrays float64, rows
+        concatenated over actions in the file's order.
+
+    Raises:
+        ClassifierFileError: missing file or a field missing / of the wrong shape.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ClassifierFileError(f"GT feature statistics file not found: {path} (the official files are "
+                                  "gt_features_{train,test}.npz beside the classifier checkpoint)")
+    try:
+        with np.load(path, allow_pickle=True) as z:
+            data = z["data"].item()
+    except Exception as exc:  # bad zip, missing key, not an object array, unpickling errors
+        raise ClassifierFileError(f"{path}: not an official GT feature file ({_one_line(exc)})") from exc
+    if not isinstance(data, Mapping) or not {"mu", "cov", "accuracy"} <= set(data):
+        raise ClassifierFileError(f"{path}: 'data' must be a dict with 'mu', 'cov', 'accuracy' and one entry "
+                                  "per action")
+    actions = [str(k) for k, v in data.items() if isinstance(v, Mapping)]
+    if not actions:
+        raise ClassifierFileError(f"{path}: no per-action entries in 'data'")
+    feats, labels, probs = [], [], []
+    for k, v in data.items():
+        if not isinstance(v, Mapping):
+            continue
+        miss = [f for f in ("feat", "label_gt", "label_est") if f not in v]
+        if miss:
+            raise ClassifierFileError(f"{path}: action '{k}' lacks {miss}")
+        feats.append(np.asarray(v["feat"], dtype=np.float64))
+        labels.append(np.asarray(v["label_gt"]).astype(np.int64).reshape(-1))
+        probs.append(np.asarray(v["label_est"], dtype=np.float64))
+    f = np.concatenate(feats)
+    lab = np.concatenate(labels)
+    pr = np.concatenate(probs)
+    mu = np.asarray(data["mu"], dtype=np.float64).reshape(-1)
+    cov = np.asarray(data["cov"], dtype=np.float64)
+    d = f.shape[1] if f.ndim == 2 else -1
+    if f.ndim != 2 or mu.shape != (d,) or cov.shape != (d, d) or lab.shape != (len(f),) or len(pr) != len(f):
+        raise ClassifierFileError(f"{path}: inconsistent shapes (feat {f.shape}, mu {mu.shape}, cov {cov.shape}, "
+                                  f"label_gt {lab.shape}, label_est {pr.shape})")
+    acc = float(np.asarray(data["accuracy"], dtype=np.float64).reshape(-1)[0])
+    return {"mu": mu, "cov": cov, "feats": f, "labels": lab, "probs": pr, "actions": actions, "accuracy": acc}
+
+
+def _torch_seed(seed: int, epoch: int) -> int:
+    """Seed of torch's global generator for one epoch (dropout), derived from ``(seed, epoch)``."""
+    return int(np.random.SeedSequence([seed, epoch]).generate_state(1, dtype=np.uint32)[0])
+
+
+BatchSampler = Callable[[np.random.Generator], tuple[Tensor, Tensor, Tensor]]
+"""``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``: one training batch of the classifier."""
+
+
+def train_classifier(model: ActionClassifier, sample_batch: BatchSampler, *, epochs: int, epochs_fix: int,
+                     steps_per_epoch: int, lr: float, seed: int, progress: bool) -> list[float]:
+    """Train the classifier with cross-entropy (the trainer the official repository lacks).
+
+    Adam (default betas, no weight decay) with the official schedule: constant ``lr`` for ``epochs_fix``
+    epochs, then ``lr * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))`` at 0-based epoch ``e``.
+    Epoch ``e`` draws its batches from ``np.random.default_rng([seed, e])`` and seeds torch's global
+    generator (dropout) from ``(seed, e)``, so a run is reproducible.  Batches are cast to the model's
+    dtype and device.  The model is left in eval mode.
+
+    Args:
+        model: the classifier, trained in place.
+        sample_batch: ``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``.
+        epochs: number of epochs.
+        epochs_fix: epochs at constant learning rate before the linear decay.
+        steps_per_epoch: optimizer steps per epoch.
+        lr: initial learning rate.
+        seed: seed of every generator used.
+        progress: show a tqdm bar (auto-disabled when not a terminal).
+
+    Returns:
+        Mean training loss of each epoch (``epochs`` floats).
+
+    Raises:
+        FloatingPointError: the loss became NaN or Inf (names epoch and step).
+    """
+    if epochs < 1 or steps_per_epoch < 1 or not 0 <= epochs_fix <= epochs:
+        raise ValueError(f"need epochs >= 1, steps_per_epoch >= 1, 0 <= epochs_fix <= epochs; got {epochs}, "
+                         f"{steps_per_epoch}, {epochs_fix}")
+    w = model.c_out.weight
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda e: 1.0 - max(0, e - epochs_fix) / float(epochs - epochs_fix + 1))
+    losses: list[float] = []
+    model.train()
+    bar = tqdm(range(epochs), desc="classifier", unit="epoch", disable=None if progress else True, dynamic_ncols=True)
+    for epoch in bar:
+        rng = np.random.default_rng([seed, epoch])
+        torch.manual_seed(_torch_seed(seed, epoch))
+        total = 0.0
+        for step in range(steps_per_epoch):
+            motion, stop, label = sample_batch(rng)
+            logits = model(motion.to(device=w.device, dtype=w.dtype), stop.to(device=w.device))
+            loss = F.cross_entropy(logits, label.to(device=w.device, dtype=torch.long))
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite classifier loss {float(loss)} at epoch {epoch}, step {step}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            total += float(loss.detach())
+        sched.step()
+        losses.append(total / steps_per_epoch)
+        bar.set_postfix(loss=f"{losses[-1]:.4g}")
+    model.eval()
+    return losses
+
+
+@torch.no_grad()
+def classify(model: ActionClassifier, motion: Tensor, stop: Tensor, batch: int) -> tuple[Tensor, Tensor]:
+    """Perception features and logits of many sequences, ``batch`` rows at a time, in eval mode.
+
+    The model's train/eval mode is restored afterwards.
+
+    Args:
+        model: the classifier.
+        motion: ``(N, T, D)`` full sequences (cast chunk by chunk to the model's dtype and device).
+        stop: ``(N,)`` integer stop frame per row.
+        batch: rows per forward pass.
+
+    Returns:
+        ``feats (N, nh_mlp[-1])`` and ``logits (N, n_action)``, float64 on CPU.
+    """
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    if motion.shape[0] != stop.shape[0]:
+        raise ValueError(f"motion has {motion.shape[0]} rows but stop has {stop.shape[0]}")
+    was_training = model.training
+    model.eval()
+    try:
+        feats, logits = [], []
+        for i in range(0, motion.shape[0], batch):
+            f = model.features(motion[i : i + batch], stop[i : i + batch])
+            logits.append(model.c_out(f).to(device="cpu", dtype=torch.float64))
+            feats.append(f.to(device="cpu", dtype=torch.float64))
+    finally:
+        model.train(was_training)
+    if not feats:
+        return torch.zeros(0, model.feature_dim, dtype=torch.float64), torch.zeros(0, model.n_action,
+                                                                                     dtype=torch.float64)
+    return torch.cat(feats), torch.cat(logits)

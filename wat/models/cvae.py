@@ -1,0 +1,161 @@
+"""The WAT conditional VAE (paper §3.1-3.4, eq. 1-7) composed with an RNN or Transformer backbone.
+
+The backbone provides the three networks of the CVAE:
+
+* ``posterior(history, future, end_index, mask, action) -> (mu, logvar)``: ``q_phi(z | X, Y, a)``;
+* ``prior(history, action) -> (mu, logvar)``: the learned prior ``p_psi(z | X, a)``;
+* ``decode(history, action, z, horizon) -> (B, H, D)``: ``p_theta(Y | z, X, a)``.
+
+Training (official ``exp_vae_act.py``): ``z = mu + eps * exp(logvar / 2)`` from the posterior, decoded to
+the full padded horizon, with the loss of ``wat.losses`` (reference spec §4.1)::
+
+    L = w_rec L_rec + w_smooth L_dct + w_last L_last + w_kl mean_b KL(q || p)
+
+Sampling draws ``z`` from the learned prior (``mu_p + eps * sigma_p``).  All noise comes from the
+``torch.Generator`` passed in; dropout layers of a backbone (the Transformer's) use torch's global RNG,
+as ``nn.Dropout`` takes no generator.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor, nn
+
+from wat import losses
+from wat.models.predictor import Predictor
+from wat.types import MotionBatch
+
+LOSS_TERMS: tuple[str, ...] = ("rec", "smooth", "last", "kl")
+"""Names of the WAT loss terms, i.e. the required keys of the ``weights`` mapping."""
+
+
+def _gaussian_noise(like: Tensor, generator: torch.Generator | None) -> Tensor:
+    """Standard normal noise shaped like ``like`` drawn from ``generator``."""
+    return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
+
+
+class WAT(Predictor):
+    """Weakly-supervised action-transition CVAE with a learned action- and history-conditioned prior."""
+
+    def __init__(
+        self,
+        *,
+        backbone: nn.Module,
+        weights: Mapping[str, float],
+        smooth_length: int,
+        smooth_basis: int,
+        smooth_squared: bool,
+        rec_reduction: str,
+    ) -> None:
+        """Build the model.
+
+        Args:
+            backbone: an ``RNNBackbone`` or ``TransformerBackbone`` (anything with ``posterior``,
+                ``prior`` and ``decode`` of the same signatures).
+            weights: loss weights, keys exactly ``rec``, ``smooth``, ``last``, ``kl`` (official GRAB
+                ``{rec: 100, smooth: 100, last: 100, kl: 1}``).
+            smooth_length: ``L`` frames on each side of the history/prediction junction (official 10).
+            smooth_basis: ``M`` low-frequency DCT bases (official 5).
+            smooth_squared: square the DCT residual norm (paper eq. 4) or not (official code).
+            rec_reduction: ``"pooled"`` (official GRAB/NTU/HumanAct12) or ``"per_sequence"`` (BABEL).
+
+        Raises:
+            ValueError: on wrong weight keys or an unknown ``rec_reduction``.
+        """
+        super().__init__()
+        keys = set(weights)
+        if keys != set(LOSS_TERMS):
+            missing, unexpected = sorted(set(LOSS_TERMS) - keys), sorted(keys - set(LOSS_TERMS))
+            raise ValueError(
+                f"weights must have exactly the keys {list(LOSS_TERMS)}; "
+                f"missing {missing}, unexpected {unexpected}"
+            )
+        if rec_reduction not in losses.RECONSTRUCTION_REDUCTIONS:
+            raise ValueError(
+                f"rec_reduction must be one of {losses.RECONSTRUCTION_REDUCTIONS}, got {rec_reduction!r}"
+            )
+        self.backbone = backbone
+        self.weights = {k: float(weights[k]) for k in LOSS_TERMS}
+        self.smooth_length = smooth_length
+        self.smooth_basis = smooth_basis
+        self.smooth_squared = smooth_squared
+        self.rec_reduction = rec_reduction
+
+    def loss(self, batch: MotionBatch, generator: torch.Generator | None) -> tuple[Tensor, dict[str, Tensor]]:
+        """WAT training loss on one batch.
+
+        Args:
+            batch: training batch (batch-first, see :class:`wat.types.MotionBatch`).
+            generator: source of the reparameterisation noise.
+
+        Returns:
+            ``(total, terms)``: the weighted scalar loss and the detached unweighted terms
+            ``rec``, ``smooth``, ``last``, ``kl``.
+        """
+        mu, logvar = self.backbone.posterior(
+            batch.history, batch.future, batch.end_index, batch.mask, batch.action
+        )
+        z = mu + _gaussian_noise(mu, generator) * torch.exp(0.5 * logvar)  # (B, nz)
+        pred = self.backbone.decode(
+            batch.history, batch.action, z, horizon=batch.future.shape[1]
+        )  # (B, H, D)
+        mu_p, logvar_p = self.backbone.prior(batch.history, batch.action)
+        terms = self._terms(batch, pred, mu, logvar, mu_p, logvar_p)
+        total = losses.weighted_sum(terms, self.weights)
+        return total, {k: v.detach() for k, v in terms.items()}
+
+    def _terms(
+        self, batch: MotionBatch, pred: Tensor, mu: Tensor, logvar: Tensor, mu_p: Tensor, logvar_p: Tensor
+    ) -> dict[str, Tensor]:
+        return {
+            "rec": losses.reconstruction(pred, batch.future, batch.mask, self.rec_reduction),
+            "smooth": losses.dct_smoothness(
+                batch.history, pred, self.smooth_length, self.smooth_basis, self.smooth_squared
+            ),
+            "last": losses.last_frame_smoothness(batch.history, pred),
+            "kl": losses.kl_gaussians(mu, logvar, mu_p, logvar_p).mean(),
+        }
+
+    def reconstruct(self, batch: MotionBatch) -> tuple[Tensor, dict[str, Tensor]]:
+        """Deterministic validation pass: decode the posterior mean (the official eval-mode ``forward``).
+
+        Args:
+            batch: a batch.
+
+        Returns:
+            ``(pred, terms)``: ``(B, H, D)`` reconstruction and the unweighted loss terms (detached).
+        """
+        mu, logvar = self.backbone.posterior(
+            batch.history, batch.future, batch.end_index, batch.mask, batch.action
+        )
+        pred = self.backbone.decode(batch.history, batch.action, mu, horizon=batch.future.shape[1])
+        mu_p, logvar_p = self.backbone.prior(batch.history, batch.action)
+        terms = self._terms(batch, pred, mu, logvar, mu_p, logvar_p)
+        return pred, {k: v.detach() for k, v in terms.items()}
+
+    def sample(
+        self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
+    ) -> Tensor:
+        """Draw ``k`` futures per row with ``z`` from the learned prior.
+
+        Args:
+            history: ``(B, N, D)`` observed poses.
+            action: ``(B,)`` int64 labels.
+            k: samples per row.
+            horizon: frames ``H`` to generate.
+            generator: source of the latent noise.
+
+        Returns:
+            ``(B, K, H, D)``; ``[:, j]`` is the ``j``-th sample of each row.
+        """
+        b, _, d = history.shape
+        mu_p, logvar_p = self.backbone.prior(history, action)  # (B, nz) each
+        mu_p = mu_p.repeat_interleave(k, dim=0)  # (B*K, nz), row b's K copies contiguous
+        logvar_p = logvar_p.repeat_interleave(k, dim=0)  # (B*K, nz)
+        z = mu_p + _gaussian_noise(mu_p, generator) * torch.exp(0.5 * logvar_p)  # (B*K, nz)
+        hist = history.repeat_interleave(k, dim=0)  # (B*K, N, D)
+        act = action.repeat_interleave(k, dim=0)  # (B*K,)
+        pred = self.backbone.decode(hist, act, z, horizon=horizon)  # (B*K, H, D)
+        return pred.reshape(b, k, horizon, d)  # (B, K, H, D)

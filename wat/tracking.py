@@ -1,0 +1,194 @@
+"""Experiment tracking: a small ``Tracker`` interface, its MLflow implementation, and a no-op one.
+
+The trainer and the entry point receive a tracker object; nothing else imports MLflow, and MLflow
+is imported lazily (about 1.5 s) only when a tracker is actually opened.
+
+Default store: a sqlite database at an absolute path under ``paths.output_dir`` (MLflow 3.18 refuses
+the old file store, and a relative URI would follow Hydra's run directory). ``MLFLOW_TRACKING_URI``
+or ``tracking.uri`` override it. A Hydra multirun groups its jobs under one parent run created by
+:class:`MultirunParentCallback` (the parent id travels to every job, joblib workers included,
+through the ``WAT_MLFLOW_PARENT_RUN_ID`` environment variable).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Protocol
+
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
+
+PARENT_ENV = "WAT_MLFLOW_PARENT_RUN_ID"
+
+
+class Tracker(Protocol):
+    """What the trainer and the entry point need from a tracking backend."""
+
+    run_id: str | None
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log flat ``key -> value`` parameters."""
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """Log several metrics in one call (one batched request)."""
+
+    def log_text(self, text: str, name: str) -> None:
+        """Store ``text`` as an artifact file ``name``."""
+
+    def log_artifact(self, path: str | Path) -> None:
+        """Store a local file as an artifact."""
+
+
+def tracking_uri(tracking: Mapping[str, Any], output_dir: str) -> str:
+    """The MLflow URI: ``MLFLOW_TRACKING_URI``, else ``tracking.uri``, else sqlite under ``output_dir``."""
+    env = os.environ.get("MLFLOW_TRACKING_URI")
+    if env:
+        return env
+    if tracking.get("uri"):
+        return str(tracking["uri"])
+    return "sqlite:///" + str(Path(output_dir).expanduser().resolve() / "mlflow.db")
+
+
+def experiment_id(client: Any, name: str) -> str:
+    """Id of the experiment ``name`` in the client's store, created if missing (no global MLflow state)."""
+    exp = client.get_experiment_by_name(name)
+    if exp is not None:
+        return exp.experiment_id
+    try:
+        return client.create_experiment(name)
+    except Exception:  # created concurrently by another worker
+        return client.get_experiment_by_name(name).experiment_id
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Flatten nested mappings into dotted keys (lists become their string form)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+class NullTracker:
+    """Tracks nothing (``tracking=none``)."""
+
+    run_id: str | None = None
+
+    def log_params(self, params: Mapping[str, Any]) -> None:  # noqa: D102
+        pass
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:  # noqa: D102
+        pass
+
+    def log_text(self, text: str, name: str) -> None:  # noqa: D102
+        pass
+
+    def log_artifact(self, path: str | Path) -> None:  # noqa: D102
+        pass
+
+
+class MLflowTracker:
+    """One MLflow run, used as a context manager: an exception inside marks the run FAILED.
+
+    Args:
+        uri: tracking URI.
+        experiment: experiment name (created if missing).
+        run_name: display name of the run.
+        tags: run tags (``dataset``, ``method``, ``backbone``, ``ablation``, ``seed``, ``config_hash``, ...).
+        parent_run_id: nest under this run (None: read ``WAT_MLFLOW_PARENT_RUN_ID``, if set).
+    """
+
+    def __init__(self, *, uri: str, experiment: str, run_name: str, tags: Mapping[str, str],
+                 parent_run_id: str | None) -> None:
+        self.uri = uri
+        self.experiment = experiment
+        self.run_name = run_name
+        self.tags = dict(tags)
+        self.parent_run_id = parent_run_id or os.environ.get(PARENT_ENV) or None
+        self.run_id: str | None = None
+        self._client: Any = None
+
+    def __enter__(self) -> MLflowTracker:
+        from mlflow.tracking import MlflowClient
+
+        self._client = MlflowClient(self.uri)
+        exp_id = experiment_id(self._client, self.experiment)
+        tags = dict(self.tags)
+        if self.parent_run_id:
+            tags["mlflow.parentRunId"] = self.parent_run_id
+        tags["mlflow.runName"] = self.run_name
+        run = self._client.create_run(exp_id, tags=tags, run_name=self.run_name)
+        self.run_id = run.info.run_id
+        return self
+
+    def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: Any) -> None:
+        status = "FINISHED" if exc_type is None else "FAILED"
+        if exc is not None:
+            self._client.set_tag(self.run_id, "error", f"{exc_type.__name__}: {exc}"[:5000])
+        self._client.set_terminated(self.run_id, status=status)
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        """Log params in batches of 100 (MLflow's per-request limit); values truncated to 6000 chars."""
+        from mlflow.entities import Param
+
+        items = [Param(k[:250], str(v)[:6000]) for k, v in params.items()]
+        for i in range(0, len(items), 100):
+            self._client.log_batch(self.run_id, params=items[i : i + 100])
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        """All metrics of one step in a single ``log_batch`` request."""
+        from mlflow.entities import Metric
+
+        ts = int(time.time() * 1000)
+        items = [Metric(k, float(v), ts, step or 0) for k, v in metrics.items()]
+        for i in range(0, len(items), 1000):
+            self._client.log_batch(self.run_id, metrics=items[i : i + 1000])
+
+    def log_text(self, text: str, name: str) -> None:  # noqa: D102
+        self._client.log_text(self.run_id, text, name)
+
+    def log_artifact(self, path: str | Path) -> None:  # noqa: D102
+        self._client.log_artifact(self.run_id, str(path))
+
+    def set_tags(self, tags: Mapping[str, str]) -> None:
+        """Add tags to the run."""
+        for k, v in tags.items():
+            self._client.set_tag(self.run_id, k, v)
+
+
+class MultirunParentCallback(Callback):
+    """Hydra callback: one MLflow parent run per multirun, every job nested under it.
+
+    ``on_multirun_start`` creates the store schema once (avoiding the sqlite first-use race between
+    parallel workers) and the parent run, and exports its id; ``on_multirun_end`` closes it.
+    """
+
+    def __init__(self) -> None:
+        self._client: Any = None
+        self._run_id: str | None = None
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:  # noqa: D102
+        tracking = OmegaConf.to_container(config.tracking, resolve=True)
+        if not tracking.get("enabled"):
+            return
+        from mlflow.tracking import MlflowClient
+
+        uri = tracking_uri(tracking, str(config.paths.output_dir))
+        self._client = MlflowClient(uri)
+        exp_id = experiment_id(self._client, tracking["experiment"])  # creates the schema once, before workers
+        overrides = " ".join(config.hydra.overrides.task) if "hydra" in config else ""
+        run = self._client.create_run(exp_id, run_name=f"multirun {time.strftime('%Y-%m-%d %H:%M:%S')}",
+                                      tags={"kind": "multirun", "overrides": overrides[:5000]})
+        self._run_id = run.info.run_id
+        os.environ[PARENT_ENV] = self._run_id
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:  # noqa: D102
+        if self._run_id is not None:
+            self._client.set_terminated(self._run_id, status="FINISHED")
+            os.environ.pop(PARENT_ENV, None)

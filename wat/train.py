@@ -1,0 +1,210 @@
+"""The generic trainer: knows a ``Predictor`` and a sampler, never which method it trains.
+
+* Adam with the official schedule: constant lr for ``epochs_fix`` epochs, then linear decay
+  ``lr(e) = lr0 * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))``.
+* Gradient clipping *before* the optimizer step (the official GRAB/NTU script clips after it, a no-op).
+* float32 by default, float64 as an option.
+* Randomness: each epoch derives its own ``numpy`` generator (batches) and ``torch`` generator
+  (reparameterisation noise) from ``(seed, epoch)``, and seeds torch's global generator from the same
+  pair for dropout. So resuming at an epoch boundary replays exactly what an uninterrupted run does.
+* Checkpoints every ``checkpoint_every`` epochs and at the end, written atomically; re-running the
+  same run directory resumes from the last one and ends with bitwise-identical weights on CPU.
+* A non-finite loss stops training with :class:`NonFiniteLossError` naming the epoch and step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from wat.data.transitions import TransitionSampler
+from wat.models.predictor import Predictor
+from wat.tracking import Tracker
+
+log = logging.getLogger(__name__)
+
+DTYPES = {"float32": torch.float32, "float64": torch.float64}
+EpochCallback = Callable[[int, Mapping[str, float]], None]
+
+
+class NonFiniteLossError(RuntimeError):
+    """The loss became NaN or Inf."""
+
+
+def lr_factor(epoch: int, epochs: int, epochs_fix: int) -> float:
+    """Multiplier of the initial lr at ``epoch`` (0-based) under the official linear-decay schedule."""
+    return 1.0 - max(0, epoch - epochs_fix) / float(epochs - epochs_fix + 1)
+
+
+def epoch_seed(seed: int, epoch: int) -> int:
+    """The integer seed of one epoch's generators."""
+    return int(np.random.SeedSequence([seed, epoch]).generate_state(1, dtype=np.uint32)[0])
+
+
+def save_atomic(obj: Any, path: Path) -> None:
+    """``torch.save`` to a temporary file, then rename (never a half-written checkpoint)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+class Trainer:
+    """Trains any :class:`Predictor` on batches from a :class:`TransitionSampler`.
+
+    Args:
+        epochs: number of epochs.
+        epochs_fix: epochs at constant lr before the linear decay.
+        lr: initial Adam learning rate.
+        grad_clip: max global gradient norm (clipped before the step); None disables.
+        batch_size: histories per batch (rows per batch are more: pseudo transitions are added).
+        samples_per_epoch: histories per epoch; ``samples_per_epoch // batch_size`` steps.
+        checkpoint_every: checkpoint period in epochs (and always at the end).
+        val_every: validation loss on the test split every this many epochs (0 disables).
+        val_batches: batches of the validation loss.
+        dtype: ``float32`` or ``float64``.
+        threads: torch intra-op threads (None: leave torch's default).
+        progress: show a progress bar (it switches itself off when stderr is not a terminal).
+    """
+
+    def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None, batch_size: int,
+                 samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, dtype: str,
+                 threads: int | None, progress: bool) -> None:
+        if dtype not in DTYPES:
+            raise ValueError(f"trainer.dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
+        if epochs < 1 or not 0 <= epochs_fix <= epochs:
+            raise ValueError("trainer.epochs must be >= 1 and 0 <= trainer.epochs_fix <= trainer.epochs")
+        self.epochs = epochs
+        self.epochs_fix = epochs_fix
+        self.lr = lr
+        self.grad_clip = grad_clip
+        self.batch_size = batch_size
+        self.steps = max(1, samples_per_epoch // batch_size)
+        self.checkpoint_every = checkpoint_every
+        self.val_every = val_every
+        self.val_batches = val_batches
+        self.dtype = DTYPES[dtype]
+        self.threads = threads
+        self.progress = progress
+
+    def _state(self, model: Predictor, opt: torch.optim.Optimizer, sched: Any, epoch: int,
+               history: list[dict[str, float]], meta: Mapping[str, Any]) -> dict[str, Any]:
+        return {"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                "epoch": epoch, "history": history, "meta": dict(meta),
+                "rng": {"torch": torch.get_rng_state(), "epoch_seed_next": epoch}}
+
+    def validate(self, model: Predictor, sampler: TransitionSampler, seed: int) -> dict[str, float]:
+        """Mean loss terms on ``val_batches`` fixed batches, model in eval mode (BN running stats)."""
+        model.eval()
+        rng = np.random.default_rng([seed, 10**6])
+        gen = torch.Generator().manual_seed(seed)
+        sums: dict[str, float] = {}
+        with torch.no_grad():
+            for _ in range(self.val_batches):
+                total, terms = model.loss(sampler.sample(self.batch_size, rng).to(dtype=self.dtype), gen)
+                for k, v in {"loss": total, **terms}.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+        model.train()
+        return {f"val_{k}": v / self.val_batches for k, v in sums.items()}
+
+    def fit(self, model: Predictor, sampler: TransitionSampler, *, seed: int, run_dir: Path, tracker: Tracker,
+            meta: Mapping[str, Any], val_sampler: TransitionSampler | None = None,
+            callbacks: list[EpochCallback] | None = None) -> dict[str, Any]:
+        """Train (resuming from ``run_dir/last.pt`` if present) and return a summary.
+
+        Args:
+            model: the predictor (moved to ``dtype`` here).
+            sampler: training batches.
+            seed: the run's seed.
+            run_dir: where checkpoints go.
+            tracker: receives per-epoch metrics (one batched call per epoch).
+            meta: stored in every checkpoint (resolved config, config hash, data statistics, git SHA).
+            val_sampler: batches of the validation loss (None disables it).
+            callbacks: called after every epoch with ``(epoch, metrics)`` (e.g. an Optuna pruner).
+
+        Returns:
+            ``{"epochs": ..., "history": [...], "final": {...}, "resumed_from": epoch or None}``.
+        """
+        if self.threads:
+            torch.set_num_threads(self.threads)
+        model.to(dtype=self.dtype)
+        opt = torch.optim.Adam(model.parameters(), lr=self.lr)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, self.epochs, self.epochs_fix))
+        run_dir.mkdir(parents=True, exist_ok=True)
+        last = run_dir / "last.pt"
+        start, history, resumed = 0, [], None
+        if last.exists():
+            ck = torch.load(last, map_location="cpu", weights_only=False)
+            if ck["meta"].get("config_hash") != meta.get("config_hash"):
+                raise RuntimeError(f"{last} belongs to another config ({ck['meta'].get('config_hash')}); "
+                                   "delete it or change paths.output_dir")
+            model.load_state_dict(ck["model"])
+            opt.load_state_dict(ck["optimizer"])
+            sched.load_state_dict(ck["scheduler"])
+            start, history, resumed = ck["epoch"], ck["history"], ck["epoch"]
+            log.info("resuming from %s at epoch %d/%d", last, start, self.epochs)
+        model.train()
+        bar = tqdm(range(start, self.epochs), initial=start, total=self.epochs, desc="train", unit="epoch",
+                   disable=None if self.progress else True, dynamic_ncols=True)
+        t_run = time.perf_counter()
+        for epoch in bar:
+            es = epoch_seed(seed, epoch)
+            rng = np.random.default_rng(es)
+            gen = torch.Generator().manual_seed(es)
+            torch.manual_seed(es)  # dropout draws from the global generator
+            sums: dict[str, float] = {}
+            t_sample = t_step = 0.0
+            grad_norm = 0.0
+            rows = 0
+            for step in range(self.steps):
+                t0 = time.perf_counter()
+                batch = sampler.sample(self.batch_size, rng).to(dtype=self.dtype)
+                t1 = time.perf_counter()
+                total, terms = model.loss(batch, gen)
+                if not torch.isfinite(total):
+                    raise NonFiniteLossError(f"non-finite loss {float(total)} at epoch {epoch}, step {step} "
+                                             f"(terms: { {k: float(v) for k, v in terms.items()} })")
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                if self.grad_clip is not None:
+                    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip))
+                opt.step()
+                t_sample += t1 - t0
+                t_step += time.perf_counter() - t1
+                rows += batch.size
+                for k, v in {"loss": total.detach(), **terms}.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+            lr = opt.param_groups[0]["lr"]
+            sched.step()
+            metrics = {f"train_{k}": v / self.steps for k, v in sums.items()}
+            metrics.update(lr=lr, grad_norm=grad_norm, rows_per_step=rows / self.steps,
+                           sampler_share=t_sample / max(t_sample + t_step, 1e-12),
+                           seconds_per_step=(t_sample + t_step) / self.steps)
+            if val_sampler is not None and self.val_every and (epoch + 1) % self.val_every == 0:
+                metrics.update(self.validate(model, val_sampler, seed))
+            history.append({"epoch": epoch, **metrics})
+            tracker.log_metrics(metrics, step=epoch)
+            done = epoch + 1 - start
+            eta = (time.perf_counter() - t_run) / done * (self.epochs - epoch - 1)
+            bar.set_postfix(loss=f"{metrics['train_loss']:.4g}", eta=f"{eta:.0f}s")
+            terms_txt = ", ".join(f"{k[6:]} {v:.3g}" for k, v in metrics.items()
+                                  if k.startswith("train_") and k != "train_loss")
+            log.info("epoch %d/%d loss %.4g (%s) lr %.2e, %.2f s/step, sampler %.1f%%, ETA %.0f s", epoch + 1,
+                     self.epochs, metrics["train_loss"], terms_txt, lr, metrics["seconds_per_step"],
+                     100 * metrics["sampler_share"], eta)
+            for cb in callbacks or []:
+                cb(epoch, metrics)
+            if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:
+                save_atomic(self._state(model, opt, sched, epoch + 1, history, meta), last)
+        bar.close()
+        if not math.isfinite(history[-1]["train_loss"]):  # pragma: no cover - guarded per step above
+            raise NonFiniteLossError("non-finite final loss")
+        model.eval()
+        return {"epochs": self.epochs, "history": history, "final": history[-1], "resumed_from": resumed}
