@@ -1,9 +1,10 @@
-# Evaluation protocol (paper §4.2; official: 50 histories per action, K = 10, eval seeds [26, 86, 2, 55, 75]).
+# Evaluation protocol (paper §4.2), sized so the embedded default evaluates in < 60 s on 2 cores;
+# `eval=paper` is the official size (50 histories per action).
 k: 10
-histories_per_action: 20
+histories_per_action: 12
 seeds: [26, 86, 2, 55, 75]
 batch_histories: 5
 dtw_backend: exact          # exact | fastdtw
 chain_steps: 5              # Table 4: 5-action recursions (0 disables)
-chain_histories_per_action: 5
+chain_histories_per_action: 4
 fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances

@@ -1,0 +1,119 @@
+"""The evaluation protocol on a scripted predictor with known outputs, and FID parity with the official files."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import ramp, write_official
+
+from wat.data.candidates import build_candidates
+from wat.data.dataset import MotionDataset
+from wat.evaluate import evaluate, evaluate_chains, evaluate_seed
+from wat.metrics import frechet_distance
+from wat.models.predictor import Predictor
+from wat.types import MotionBatch
+
+OFFICIAL = Path(os.environ.get("WAT_OFFICIAL_DIR", Path(__file__).resolve().parents[2] / "shared" / "wat-official"))
+
+
+class Scripted(Predictor):
+    """Moves dim 0 at +0.1 per frame for ``move`` frames from the last history pose, then freezes.
+
+    Sample ``i`` of ``k`` is offset by ``0.5 * i`` on dim 1 (orthogonal to the motion, so DTW keeps the
+    diagonal) and diversity is known; it records its inputs.
+    """
+
+    def __init__(self, move: int) -> None:
+        super().__init__()
+        self.move = move
+        self.calls: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def loss(self, batch: MotionBatch, generator: torch.Generator | None):  # pragma: no cover - unused
+        raise NotImplementedError
+
+    def sample(self, history, action, k, horizon, generator):
+        self.calls.append((history.clone(), action.clone()))
+        steps = torch.clamp(torch.arange(1, horizon + 1, dtype=history.dtype), max=self.move)  # (H,)
+        move = torch.zeros(horizon, history.shape[-1], dtype=history.dtype)
+        move[:, 0] = 0.1 * steps
+        offs = torch.zeros(k, history.shape[-1], dtype=history.dtype)
+        offs[:, 1] = 0.5 * torch.arange(k, dtype=history.dtype)
+        return history[:, -1][:, None, None, :] + move[None, None] + offs[None, :, None, :]  # (B, K, H, D)
+
+
+@pytest.fixture
+def test_split(tmp_path: Path) -> MotionDataset:
+    data = {"a": [ramp(30, 2, 0.0, 0.1)], "b": [ramp(30, 2, 5.0, 0.0)]}
+    write_official(tmp_path / "t.npz", data, build_candidates(data, 5, 0.1, 3, None))
+    return MotionDataset(path=str(tmp_path / "t.npz"), split="test", variant="arrays", stored_dim=2, feature_index=None,
+                         actions=["a", "b"], t_his=5, max_len=30, transition_path=None, source="", config_key="")
+
+
+DS = {"max_len": 30, "min_len": 8, "sampler": {"padding": 10}, "stop": {"window": 3, "threshold": 1e-6}}
+EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "exact", "seeds": [1, 2],
+      "chain_steps": 3, "chain_histories_per_action": 1}
+
+
+def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> None:
+    m = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, perception=None)
+    # moves for 12 frames then is static: stop at the first frame whose 3-frame window is constant,
+    # i.e. future frame index 11 -> timeline frame 5 + 11 = 16 -> predicted length 12
+    assert m["pred_len"] == pytest.approx(12.0) and m["stopped"] == 1.0
+    # samples differ by constant offsets 0.5 * (j - i) on dim 1: pair distances 0.5, 1.0, 0.5
+    assert m["div"] == pytest.approx(2.0 / 3)
+    assert m["div_w"] == pytest.approx(2.0 / 3)  # equal lengths, orthogonal offsets: the diagonal path
+    # ADE: GT 'a' future = 0.5 + 0.1 t on both dims (t = 0..24); sample i = (0.4 + 0.1 min(t+1, 12), 0.4 + 0.5 i):
+    # dim 0 error 0 for t < 12 then 0.1 (t - 11); dim 1 error 0.1 + 0.1 t - 0.5 i; min over i of the mean.
+    # GT 'b' is constant 5 = x_N: the best sample is i = 0 with error 0.1 min(t + 1, 12).
+    t = np.arange(25)
+    err_a = min(np.sqrt(np.where(t < 12, 0.0, 0.1 * (t - 11)) ** 2 + (0.1 + 0.1 * t - 0.5 * i) ** 2).mean()
+                for i in range(3))
+    err_b = np.sqrt((0.1 * np.minimum(t + 1, 12)) ** 2).mean()
+    assert m["ade"] == pytest.approx((err_a + err_b) / 2)
+    assert m["ade_w"] <= m["ade"] + 1e-9  # DTW can only lower the aligned error
+
+
+def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:
+    p = Scripted(move=12)
+    evaluate_seed(p, test_split, EV, DS, 0, torch.float64, perception=None)
+    labels = torch.cat([a for _, a in p.calls])
+    assert labels.tolist() == [0, 1] * 4  # 4 histories (2 per action) x 2 labels, history-major
+
+
+def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) -> None:
+    p = Scripted(move=12)
+    out = evaluate_chains(p, test_split, EV, DS, 0, torch.float64, perception=None)
+    assert {f"step{s}_{m}" for s in (1, 2, 3) for m in ("div", "div_w", "pred_len")} <= set(out)
+    (h1, _), (h2, _), (h3, _) = p.calls
+    assert h1.shape == h2.shape == (2 * 3, 5, 2)  # B*K chains, t_his frames
+    # step 2 history = the 5 frames ending at step 1's stop: x_N + 0.1 * (8..12) on dim 0
+    expect = h1[:, -1:, :].repeat(1, 5, 1)
+    expect[:, :, 0] += 0.1 * torch.arange(8, 13, dtype=torch.float64)
+    torch.testing.assert_close(h2, expect)
+    expect3 = h2[:, -1:, :].repeat(1, 5, 1)
+    expect3[:, :, 0] += 0.1 * torch.arange(8, 13, dtype=torch.float64)
+    torch.testing.assert_close(h3, expect3)
+    # each chain draws one sample per step from a deterministic predictor: the K chains coincide
+    assert out["step1_div"] == pytest.approx(0.0) and out["step3_pred_len"] == pytest.approx(12.0)
+
+
+def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
+    out = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, perception=None)
+    for m in ("div", "ade", "step3_div"):
+        vals = [out[f"{m}_seed1"], out[f"{m}_seed2"]]
+        assert out[m] == pytest.approx(np.mean(vals)) and out[f"{m}_std"] == pytest.approx(np.std(vals))
+
+
+@pytest.mark.skipif(not OFFICIAL.is_dir(), reason=f"official WAT files not found at {OFFICIAL}")
+def test_paper_fid_reproduces_the_official_value() -> None:
+    from wat.models.classifier import load_gt_statistics
+
+    tr = load_gt_statistics(OFFICIAL / "grab" / "gt_features_train.npz")
+    te = load_gt_statistics(OFFICIAL / "grab" / "gt_features_test.npz")
+    # official utils/fid.py on these two files (perf-baseline.md §5): 116.4589830151
+    assert frechet_distance(tr["mu"], tr["cov"], te["mu"], te["cov"]) == pytest.approx(116.4589830151, rel=1e-8)
+    assert frechet_distance(tr["mu"], tr["cov"], tr["mu"], tr["cov"]) == pytest.approx(0.0, abs=1e-6)
