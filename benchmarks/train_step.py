@@ -15,19 +15,24 @@ are pseudo-transitions with ``T0 ~ U{1..25}`` unsupervised filler frames, ``end_
 
 Protocol: ``torch.set_num_threads(threads)`` (default 2); 1 untimed warm-up step, then N timed steps
 (``time.perf_counter``), median/min/max.  Before each timed step the script waits (up to
-``--quiet-timeout`` s) until other processes use < 5 % of the CPUs over 1 s, and it records the foreign CPU
-share during the step (system busy time from ``/proc/stat`` minus this process's CPU time); the median over
-the steps with < 5 % foreign load is reported separately.  The matmul peak of the same run is
-``torch.mm`` 2048^3 float32 into a preallocated output (median of 5).  FLOPs of one step (forward, loss and
+``--quiet-timeout`` s) until other processes use < 5 % of the CPUs over 1 s, and it measures the foreign
+CPU share during the step (system busy time from ``/proc/stat`` minus this process's CPU time); a step
+with >= 5 % foreign load is repeated (up to ``--max-tries`` attempts) and the headline median is over the
+clean steps, as the official baseline's harness.  The matmul peak of the same run is ``torch.mm`` 2048^3
+float32 into a preallocated output (median of 5, before and after).  FLOPs of one step (forward, loss and
 backward; Adam is elementwise and not counted) come from ``torch.utils.flop_counter.FlopCounterMode``.
 
 The official reference figure (3.391 s median per 128-row GRAB float32 step, official ``ActVAE`` + loss,
-2 threads, same 2-core machine type) is quoted from ``shared/reference/perf-baseline.md`` §1-2; it is not
-re-measured here.
+2 threads, 2-core machine) is quoted from ``shared/reference/perf-baseline.md`` §1-2; it is not
+re-measured here.  ``--with-reference`` additionally times, alternating with the WAT step in the same
+run and on the same weights, :class:`OfficialStyleStep` -- the official computation written as the
+official code writes it (Python ``nn.GRUCell`` loops under autograd) -- which gives a same-machine,
+same-conditions ratio.
 
 Usage::
 
-    python benchmarks/train_step.py [--threads 2] [--grab-reps 3] [--small-reps 10] [--out result.json]
+    python benchmarks/train_step.py [--threads 2] [--grab-reps 3] [--small-reps 10] [--with-reference]
+        [--tune-malloc] [--out result.json]
 """
 
 from __future__ import annotations
@@ -251,42 +256,58 @@ def time_steps(
     meter: LoadMeter,
     quiet_timeout: float,
     max_foreign: float,
+    max_tries: int,
 ) -> dict[str, dict]:
-    """Time each named step ``reps`` times, alternating between them (A, B, A, B, ...)."""
+    """Time each named step until ``reps`` clean repetitions, alternating between the steps (A, B, A, ...).
+
+    A repetition is clean when other processes used < ``max_foreign`` of the CPUs during it; an unclean
+    one is repeated, up to ``max_tries`` attempts per repetition.  The headline median is over the clean
+    repetitions (over all attempts if none was clean).
+    """
     for step in steps.values():
         step()  # warm-up
     record: dict[str, dict[str, list]] = {k: {"times": [], "foreign": [], "faults": []} for k in steps}
     for _ in range(reps):
         for name, step in steps.items():
-            if quiet_timeout > 0:
-                meter.wait_quiet(max_foreign, quiet_timeout)
-            meter.start()
-            flt = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-            t = time.perf_counter()
-            step()
-            record[name]["times"].append(time.perf_counter() - t)
-            record[name]["faults"].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - flt)
-            record[name]["foreign"].append(meter.stop())
+            for _attempt in range(max_tries):
+                if quiet_timeout > 0:
+                    meter.wait_quiet(max_foreign, quiet_timeout)
+                meter.start()
+                flt = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+                t = time.perf_counter()
+                step()
+                record[name]["times"].append(time.perf_counter() - t)
+                record[name]["faults"].append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - flt)
+                record[name]["foreign"].append(meter.stop())
+                if record[name]["foreign"][-1] < max_foreign:
+                    break
     out = {}
     for name, r in record.items():
         times, foreign = r["times"], r["foreign"]
         clean = [t for t, f in zip(times, foreign, strict=True) if f < max_foreign]
+        use = clean or times
         out[name] = {
-            "reps": reps,
-            "median_s": statistics.median(times),
-            "min_s": min(times),
-            "max_s": max(times),
-            "times_s": times,
+            "reps_requested": reps,
+            "clean_reps": len(clean),
+            "median_s": statistics.median(use),
+            "min_s": min(use),
+            "max_s": max(use),
+            "clean_times_s": clean,
+            "all_attempts_s": times,
             "foreign_cpu_share": foreign,
             "minor_page_faults": r["faults"],
-            "clean_reps": len(clean),
-            "clean_median_s": statistics.median(clean) if clean else None,
         }
     return out
 
 
 def bench_shape(
-    name: str, reps: int, meter: LoadMeter, quiet_timeout: float, max_foreign: float, with_reference: bool
+    name: str,
+    reps: int,
+    meter: LoadMeter,
+    quiet_timeout: float,
+    max_foreign: float,
+    max_tries: int,
+    with_reference: bool,
 ) -> dict:
     shape = SHAPES[name]
     torch.manual_seed(0)  # weights only; the benchmark's own noise uses explicit generators
@@ -313,7 +334,7 @@ def bench_shape(
 
         steps["official_style"] = official_step
     flops = count_flops(model, batch)
-    timed = time_steps(steps, reps, meter, quiet_timeout, max_foreign)
+    timed = time_steps(steps, reps, meter, quiet_timeout, max_foreign, max_tries)
     res = timed["wat"]
     res.update(
         shape={k: v for k, v in shape.items()},
@@ -329,9 +350,6 @@ def bench_shape(
             "official ActVAE computation re-implemented as Python nn.GRUCell loops (see OfficialStyleStep)"
         )
         ref["speedup_median"] = ref["median_s"] / res["median_s"]
-        ref["speedup_per_rep"] = [
-            r / w for r, w in zip(ref["times_s"], res["times_s"], strict=True)
-        ]  # alternating pairs
         res["official_style_same_run"] = ref
     return res
 
@@ -345,9 +363,12 @@ def main() -> None:
     parser.add_argument("--small-reps", type=int, default=10)
     parser.add_argument("--shapes", nargs="+", default=["grab", "small"], choices=sorted(SHAPES))
     parser.add_argument(
-        "--quiet-timeout", type=float, default=20.0, help="max s to wait for <5%% foreign load"
+        "--quiet-timeout", type=float, default=60.0, help="max s to wait for low foreign load"
     )
-    parser.add_argument("--max-foreign", type=float, default=0.05)
+    parser.add_argument(
+        "--max-foreign", type=float, default=0.05, help="max foreign CPU share of a clean rep"
+    )
+    parser.add_argument("--max-tries", type=int, default=4, help="attempts per repetition to get a clean one")
     parser.add_argument(
         "--tune-malloc",
         action="store_true",
@@ -383,7 +404,9 @@ def main() -> None:
     peak = result["matmul_peak"]["gflops"]
     reps = {"grab": args.grab_reps, "small": args.small_reps}
     for name in args.shapes:
-        res = bench_shape(name, reps[name], meter, args.quiet_timeout, args.max_foreign, args.with_reference)
+        res = bench_shape(
+            name, reps[name], meter, args.quiet_timeout, args.max_foreign, args.max_tries, args.with_reference
+        )
         res["fraction_of_matmul_peak"] = res["gflops_achieved"] / peak
         result[name] = res
     result["peak_after"] = matmul_peak(5)

@@ -142,13 +142,14 @@ def test_stop_lengths() -> None:
 # --------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("impl", ["numba", "torch"])
 @pytest.mark.parametrize("integer", [False, True])
 @pytest.mark.parametrize("chunk", [None, 7])
-def test_dtw_matches_brute_force_float64(integer: bool, chunk: int | None) -> None:
+def test_dtw_matches_brute_force_float64(integer: bool, chunk: int | None, impl: str) -> None:
     rng = np.random.default_rng(2 + integer)
     a, b, la, lb = _random_pairs(rng, 20, 12, 10, 1 if integer else 3, integer)
     cost, plen = dtw(
-        torch.from_numpy(a), torch.from_numpy(b), torch.from_numpy(la), torch.from_numpy(lb), chunk
+        torch.from_numpy(a), torch.from_numpy(b), torch.from_numpy(la), torch.from_numpy(lb), chunk, impl=impl
     )
     assert cost.dtype == torch.float64 and plen.dtype == torch.int64
     for p in range(len(a)):
@@ -412,3 +413,21 @@ def test_stats_helpers() -> None:
     assert ci95([5.0]) == 0.0
     assert format_mean_std(92.61, 0.58, 1) == "92.6 $\\pm$ 0.6"
     assert format_mean_std(1.0, 0.25, 3) == "1.000 $\\pm$ 0.250"
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_dtw_numba_and_torch_wavefront_agree(dtype: torch.dtype) -> None:
+    g = torch.Generator().manual_seed(7)
+    a = torch.randn(40, 30, 5, generator=g, dtype=dtype).cumsum(1)
+    b = torch.randn(40, 25, 5, generator=g, dtype=dtype).cumsum(1)
+    la = torch.randint(1, 31, (40,), generator=g)
+    lb = torch.randint(1, 26, (40,), generator=g)
+    c1, p1 = dtw(a, b, la, lb, impl="numba")
+    c2, p2 = dtw(a, b, la, lb, impl="torch")
+    torch.testing.assert_close(c1, c2)
+    assert torch.equal(p1, p2)
+    for i in range(0, 40, 7):  # and both equal the brute-force programme
+        bc, bl = _dtw_reference(a[i, : la[i]].double().numpy(), b[i, : lb[i]].double().numpy())
+        assert float(c1[i]) == pytest.approx(bc, rel=1e-4) and int(p1[i]) == bl
+    with pytest.raises(ValueError, match="impl"):
+        dtw(a, b, la, lb, impl="cuda")

@@ -104,6 +104,47 @@ def _wavefront(cost_t: Tensor, len_a: Tensor, len_b: Tensor) -> tuple[Tensor, Te
     return out_cost, out_len.to(torch.int64)
 
 
+try:  # numba is a declared dependency; the torch wavefront stays as a fallback and as a cross-check
+    import numba
+
+    @numba.njit(parallel=True, cache=True)
+    def _dp_numba(cost: np.ndarray, len_a: np.ndarray, len_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Row-by-row DTW recursion over ``(P, n1, n2)`` local costs, pairs in parallel (same tie-break)."""
+        p = cost.shape[0]
+        out_c = np.empty(p, dtype=np.float64)
+        out_l = np.empty(p, dtype=np.int64)
+        for q in numba.prange(p):
+            n, m = len_a[q], len_b[q]
+            prev = np.full(m + 1, np.inf)  # row i-1, index j+1 (index 0 = column -1)
+            prev_l = np.zeros(m + 1, dtype=np.int64)
+            cur = np.empty(m + 1)
+            cur_l = np.empty(m + 1, dtype=np.int64)
+            prev[0] = 0.0  # the virtual cell (-1, -1)
+            for i in range(n):
+                cur[0] = np.inf
+                cur_l[0] = 0
+                for j in range(m):
+                    diag, left, up = prev[j], cur[j], prev[j + 1]
+                    if left <= up:
+                        best, bl = left, cur_l[j]
+                    else:
+                        best, bl = up, prev_l[j + 1]
+                    if diag <= best:
+                        best, bl = diag, prev_l[j]
+                    cur[j + 1] = best + cost[q, i, j]
+                    cur_l[j + 1] = bl + 1
+                prev[0] = np.inf
+                prev, cur = cur, prev
+                prev_l, cur_l = cur_l, prev_l
+            out_c[q] = prev[m]
+            out_l[q] = prev_l[m]
+        return out_c, out_l
+
+    HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba is a dependency
+    HAVE_NUMBA = False
+
+
 def dtw(
     a: Tensor,
     b: Tensor,
@@ -111,6 +152,7 @@ def dtw(
     len_b: Tensor,
     chunk: int | None = 64,
     compute_mode: str = "use_mm_for_euclid_dist",
+    impl: str = "auto",
 ) -> tuple[Tensor, Tensor]:
     """Exact DTW of ``P`` pairs with Euclidean frame cost, as the official ``integrate_cost`` (§4.2).
 
@@ -133,6 +175,9 @@ def dtw(
         compute_mode: ``torch.cdist`` mode; ``"donot_use_mm_for_euclid_dist"`` is slower but exact
             for near-identical frames (the matmul mode has an absolute error of about
             ``sqrt(eps)·||frame||`` on tiny distances).
+        impl: the recursion: ``"numba"`` (compiled, pairs in parallel, the default on CPU via
+            ``"auto"``) or ``"torch"`` (the anti-diagonal wavefront, vectorised over pairs; any device).
+            Both give the same cost and path length (tested against each other and brute force).
 
     Returns:
         ``(cost, path_len)``: ``(P,)`` accumulated cost in the (floating) dtype of the inputs and
@@ -141,6 +186,10 @@ def dtw(
         module docstring).  ``cost / path_len`` is the per-pair value averaged by Div_w / ADE_w.
     """
     len_a, len_b = _check_pairs(a, b, len_a, len_b)
+    if impl not in ("auto", "numba", "torch"):
+        raise ValueError(f"impl must be 'auto', 'numba' or 'torch', got {impl!r}")
+    if impl == "auto":
+        impl = "numba" if HAVE_NUMBA and a.device.type == "cpu" else "torch"
     dt = torch.promote_types(a.dtype, b.dtype)
     if not dt.is_floating_point:
         dt = torch.get_default_dtype()
@@ -160,10 +209,14 @@ def dtw(
         rows_dev = rows.to(a.device)
         xa = a[rows_dev, :n1].to(dt)
         xb = b[rows_dev, :n2].to(dt)
-        c = torch.cdist(xa, xb, compute_mode=compute_mode).clamp_min_(0.0)
+        c = torch.cdist(xa, xb, compute_mode=compute_mode).clamp_min_(0.0)  # (P, n1, n2)
         del xa, xb
-        c = c.permute(1, 2, 0).contiguous()  # (n1, n2, P): anti-diagonal rows become contiguous
-        cc, pl = _wavefront(c, la, lb)
+        if impl == "numba" and c.device.type == "cpu":
+            cn, pn = _dp_numba(c.numpy(), la.numpy(), lb.numpy())
+            cc, pl = torch.from_numpy(cn).to(dt), torch.from_numpy(pn)
+        else:
+            c = c.permute(1, 2, 0).contiguous()  # (n1, n2, P): anti-diagonal rows become contiguous
+            cc, pl = _wavefront(c, la, lb)
         del c
         cost[rows_dev] = cc
         plen[rows_dev] = pl.to(plen.device)

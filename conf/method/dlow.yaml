@@ -1,0 +1,21 @@
+# DLow stage 2: the NFDiag mapping network (K codes z_k = a_k * eps + b_k from one eps) over the FROZEN
+# stage-1 VAE (method=dlow_vae), trained with DLow's KL + diversity + best-of-K reconstruction.
+# DLow H36M: nk 10, nh_mlp [1024, 512], lambda_kl 1, lambda_j 25, d_scale 100, lambda_recon 2, Adam 1e-4.
+# Usage: python -m wat.run method=dlow method.model.stage1_run_id=<MLflow run id of the dlow_vae run>
+# (a stage-1 run trained with overrides needs the same overrides here, under method.stage1.model).
+defaults:
+  - dlow_vae@stage1          # the stage-1 config (architecture of the loaded VAE), as method.stage1
+  - _self_
+name: dlow
+train_on_pseudo_transitions: ${.stage1.train_on_pseudo_transitions}
+lr: 1.0e-4                   # DLow's mapping-network lr
+model:
+  _target_: baselines.dlow.DLow
+  vae: ${method.stage1.model}
+  stage1_run_id: ???         # mandatory: MLflow run id of a finished method=dlow_vae run
+  tracking_uri: ${tracking.uri}   # null = MLFLOW_TRACKING_URI, else <WAT_OUTPUT_DIR or outputs>/mlflow.db
+  k: ${eval.k}               # codes per (history, label) = samples per label at evaluation (fixed)
+  nh_rnn: 128
+  nh_mlp: [1024, 512]
+  d_scale: 100.0             # retune: squared distances sum H * D axis-angle values
+  weights: {kl: 1.0, div: 25.0, rec: 2.0}
