@@ -27,7 +27,8 @@ WAT publishes no baseline code; the adaptation follows ``/work/shared/reference/
 Sampling draws ``z_t`` from the learned prior at every frame and feeds ``yhat_t`` back: the per-frame
 noise is what makes A2M jitter (WAT §4.3, Fig. 5a), so WAT's variance stop rule (eq. 8) does not apply.
 The alternative stop strategies of the note (§2.3 a-d) are the pure functions at the end of this module;
-:func:`make_stop_strategy` turns a config node into a uniform ``(motion, action) -> stop frame`` callable.
+:func:`build_stop_strategy` (the ``stop`` node of ``conf/method/act2mot.yaml``, a Hydra partial) turns the
+chosen one into a uniform ``(motion, action, generator) -> stop frame`` callable for the evaluator.
 """
 
 from __future__ import annotations
@@ -46,10 +47,12 @@ from wat.models.predictor import Predictor
 from wat.types import MotionBatch
 
 STOP_STRATEGIES: tuple[str, ...] = ("variance", "fixed_length", "sampled_length", "smoothed_variance", "learned_head")
-"""Names accepted by :func:`make_stop_strategy` (``variance`` is WAT's rule, for comparison only)."""
+"""Names accepted by :func:`build_stop_strategy` (``variance`` is WAT's rule, for comparison only)."""
 
-StopStrategy = Callable[[Tensor, Tensor], Tensor]
-"""``(motion (N, T, D) = [X; Yhat], action (N,)) -> (N,)`` int64 stop frame on the full timeline."""
+StopStrategy = Callable[[Tensor, Tensor, "torch.Generator | None"], Tensor]
+"""``(motion (N, T, D) = [X; Yhat], action (N,), generator) -> (N,)`` int64 stop frame on the full timeline.
+
+``generator`` feeds the strategies that draw (``sampled_length``); the others ignore it."""
 
 
 class _StackedGRUCells(nn.Module):
@@ -474,42 +477,48 @@ def future_lengths(sequences: Mapping[str, Sequence[np.ndarray]], actions: Seque
     return [torch.tensor([max(len(s) - t_his, 1) for s in sequences[a]], dtype=torch.int64) for a in actions]
 
 
-def make_stop_strategy(
-    stop: Mapping[str, Any], *, lengths: Sequence[Tensor], t_his: int, min_len: int, window: int,
-    threshold: float, generator: torch.Generator | None,
+def build_stop_strategy(
+    *, strategy: str, smooth_width: int, smooth_threshold: float, window: int, threshold: float, min_len: int,
+    dataset: Any,
 ) -> StopStrategy:
-    """Build the ``(motion, action) -> stop frame`` callable selected by an ``act2mot.yaml`` ``stop`` node.
+    """The stop strategy selected in ``conf/method/act2mot.yaml`` (``stop`` node), as one callable.
+
+    The config node is a Hydra partial (``_partial_: true``): everything but ``dataset`` comes from the
+    config; the run machinery adds the training split.
 
     Args:
-        stop: ``{strategy, smooth_width, smooth_threshold}`` (``conf/method/act2mot.yaml``).
-        lengths: per-action training future lengths (:func:`future_lengths`).
-        t_his: history frames.
-        min_len: the dataset's ``min_len``.
-        window: the dataset's ``stop.window`` (``Q``).
-        threshold: the dataset's ``stop.threshold`` (``delta`` of WAT's rule).
-        generator: source of the length draws of ``sampled_length`` (seed it per evaluation seed).
+        strategy: one of :data:`STOP_STRATEGIES`.
+        smooth_width: moving-average width of ``smoothed_variance``.
+        smooth_threshold: ``delta`` of ``smoothed_variance``.
+        window: ``Q`` of the variance rules (the dataset's ``stop.window``).
+        threshold: ``delta`` of WAT's rule ``variance`` (the dataset's ``stop.threshold``).
+        min_len: the dataset's ``min_len`` (total length, history included).
+        dataset: the **training** split (a ``wat.data.dataset.MotionDataset``: ``sequences``, ``actions``,
+            ``t_his``), source of the per-action length statistics.
 
     Returns:
-        The strategy.  ``learned_head`` is not a function of the motion alone: it raises here; use
-        :func:`learned_head_stop` on :meth:`Act2Mot.sample_with_stop`'s probabilities instead.
+        ``stop(motion, action, generator) -> (N,)`` int64 stop frames.  ``learned_head`` is not a function
+        of the motion: it raises here; use :func:`learned_head_stop` on the probabilities of
+        :meth:`Act2Mot.sample_with_stop` instead.
 
     Raises:
         ValueError: on an unknown strategy, or ``learned_head``.
     """
-    name = stop["strategy"]
-    if name == "variance":
-        return lambda m, a: variance_stop(m, a, window=window, threshold=threshold, min_len=min_len)
-    if name == "fixed_length":
+    t_his = int(dataset.t_his)
+    lengths = future_lengths(dataset.sequences, dataset.actions, t_his)
+    if strategy == "variance":
+        return lambda m, a, g: variance_stop(m, a, window=window, threshold=threshold, min_len=min_len)
+    if strategy == "fixed_length":
         means = torch.tensor([float(x.to(torch.float64).mean()) for x in lengths], dtype=torch.float64)
-        return lambda m, a: fixed_length_stop(m, a, mean_lengths=means, t_his=t_his, min_len=min_len)
-    if name == "sampled_length":
-        return lambda m, a: sampled_length_stop(m, a, lengths=lengths, t_his=t_his, min_len=min_len,
-                                                generator=generator)
-    if name == "smoothed_variance":
-        width, thr = int(stop["smooth_width"]), float(stop["smooth_threshold"])
-        return lambda m, a: smoothed_variance_stop(m, a, smooth_width=width, window=window, threshold=thr,
-                                                   min_len=min_len, t_his=t_his)
-    if name == "learned_head":
+        return lambda m, a, g: fixed_length_stop(m, a, mean_lengths=means, t_his=t_his, min_len=min_len)
+    if strategy == "sampled_length":
+        return lambda m, a, g: sampled_length_stop(m, a, lengths=lengths, t_his=t_his, min_len=min_len,
+                                                   generator=g)
+    if strategy == "smoothed_variance":
+        width, thr = int(smooth_width), float(smooth_threshold)
+        return lambda m, a, g: smoothed_variance_stop(m, a, smooth_width=width, window=window, threshold=thr,
+                                                      min_len=min_len, t_his=t_his)
+    if strategy == "learned_head":
         raise ValueError("stop strategy 'learned_head' needs the head's probabilities: sample with "
                          "Act2Mot.sample_with_stop and call learned_head_stop")
-    raise ValueError(f"unknown stop strategy {name!r}; allowed: {STOP_STRATEGIES}")
+    raise ValueError(f"unknown stop strategy {strategy!r}; allowed: {STOP_STRATEGIES}")

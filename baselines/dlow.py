@@ -274,6 +274,7 @@ class DLow(Predictor):
             raise ValueError(f"DLow needs k >= 2 codes (its diversity term compares pairs), got {k}")
         self.weights = _check_keys("DLow", weights, DLOW_TERMS)
         self.k = k
+        self.fixed_k = k  # Predictor contract: sample() draws exactly k
         self.d_scale = float(d_scale)
         self.stage1_run_id = stage1_run_id
         uri = tracking_uri if tracking_uri else default_tracking_uri()

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from conftest import compose_cfg
@@ -144,3 +145,23 @@ def test_submitit_local_launcher(tmp_path: Path) -> None:
                         "tracking=none"])
     assert p.returncode == 0, p.stderr[-3000:]
     assert len(list((tmp_path / "out" / "runs").rglob("metrics.json"))) == 1
+
+
+@pytest.mark.parametrize("method", ["act2mot", "actor"])
+def test_baselines_train_evaluate_and_log_every_metric(tmp_path: Path, method: str) -> None:
+    m = run(_cfg(tmp_path, [f"method={method}"]))
+    for key in ("acc", "fid_tr", "fid_te", "div_w", "div", "ade_w", "ade", "step2_acc"):
+        assert key in m and np.isfinite(m[key]), key
+    r = _runs(tmp_path).iloc[0]
+    assert r["tags.method"] == method and r["status"] == "FINISHED"
+
+
+def test_dlow_second_stage_loads_the_first_by_run_id(tmp_path: Path) -> None:
+    run(_cfg(tmp_path, ["method=dlow_vae"]))
+    stage1 = _runs(tmp_path)
+    run_id = stage1[stage1["tags.method"] == "dlow_vae"]["run_id"].iloc[0]
+    m = run(_cfg(tmp_path, ["method=dlow", f"method.model.stage1_run_id={run_id}", "eval.k=3"]))
+    assert np.isfinite(m["div_w"]) and np.isfinite(m["step2_div"])
+    runs = _runs(tmp_path)
+    assert set(runs["tags.method"]) == {"dlow_vae", "dlow"} and (runs["status"] == "FINISHED").all()
+    assert runs[runs["tags.method"] == "dlow"]["params.method.model.stage1_run_id"].iloc[0] == run_id

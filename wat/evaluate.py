@@ -29,7 +29,7 @@ Each metric is reported as the mean over seeds (``<name>``) and the std over see
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,17 @@ from wat.models.classifier import classify
 from wat.models.predictor import Predictor
 from wat.perception import Perception
 
+StopFn = Callable[[torch.Tensor, torch.Tensor, torch.Generator], torch.Tensor]
+"""A method's own stop strategy: ``(motion (N, T, D), action (N,), generator) -> stop frame (N,)``."""
+
+
+def _stops(full: torch.Tensor, action: torch.Tensor, ds: Mapping[str, Any], stop_fn: StopFn | None,
+           gen: torch.Generator) -> torch.Tensor:
+    """Stop frames on the full timeline: the method's strategy if it has one, else eq. 8."""
+    if stop_fn is not None:
+        return stop_fn(full, action, gen)
+    return stop_frames(full, int(ds["stop"]["window"]), float(ds["stop"]["threshold"]), int(ds["min_len"]))
+
 
 def draw_histories(ds: MotionDataset, per_action: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
     """``per_action`` (action index, sequence from its start frame) draws per action, official random start."""
@@ -66,10 +77,12 @@ def draw_histories(ds: MotionDataset, per_action: int, rng: np.random.Generator)
 
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                  dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
+                  dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+                  ) -> dict[str, float]:
     """All metrics for one evaluation seed (see the module docstring)."""
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
+    stop_gen = torch.Generator().manual_seed(seed + 1)
     t_his, n_act, k = test.t_his, len(test.actions), int(ev["k"])
     horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
     div_frames = int(ds["max_len"]) - t_his
@@ -87,8 +100,7 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
         labels = torch.arange(n_act).repeat(b)  # (b*A,)
         y = model.sample(xr, labels, k, horizon, gen)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
-        stop = stop_frames(full.flatten(0, 1), int(ds["stop"]["window"]), float(ds["stop"]["threshold"]),
-                           int(ds["min_len"]))
+        stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), ds, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
         acc["div"] += diversity(y[:, :, :div_frames]).tolist()
         acc["div_w"] += diversity_dtw(y, lens, backend=str(ev["dtw_backend"])).tolist()
@@ -130,14 +142,15 @@ def _distribution_scores(p: Perception, feats: torch.Tensor, hits: torch.Tensor)
 
 @torch.no_grad()
 def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                    dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
+                    dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+                    ) -> dict[str, float]:
     """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
     rng = np.random.default_rng([seed, 4])
     gen = torch.Generator().manual_seed(seed + 4)
+    stop_gen = torch.Generator().manual_seed(seed + 5)
     t_his, n_act, k, steps = test.t_his, len(test.actions), int(ev["k"]), int(ev["chain_steps"])
     horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
     div_frames = int(ds["max_len"]) - t_his
-    window, thr, min_len = int(ds["stop"]["window"]), float(ds["stop"]["threshold"]), int(ds["min_len"])
     hist = draw_histories(test, int(ev["chain_histories_per_action"]), rng)
     x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(dtype)  # (B, t_his, D)
     b = len(hist)
@@ -147,9 +160,10 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
     model.eval()
     for s in range(steps):
         lab = labels[:, s].repeat_interleave(k)  # (B*K,)
-        y = model.sample(cur, lab, 1, horizon, gen)[:, 0]  # (B*K, H, D): one continuation per chain
+        # one continuation per chain (a method with a fixed K draws K and keeps the first)
+        y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (B*K, H, D)
         full = torch.cat([cur, y], dim=1)  # (B*K, t_his+H, D)
-        stop = stop_frames(full, window, thr, min_len)
+        stop = _stops(full, lab, ds, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b, k)
         yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
@@ -165,13 +179,16 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
 
 
 def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any],
-             dtype: torch.dtype, perception: Perception | None) -> dict[str, float]:
-    """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``)."""
+             dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None) -> dict[str, float]:
+    """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``).
+
+    ``stop_fn`` replaces the variance stop for methods whose samples it does not suit (Action2Motion).
+    """
     per_seed = {}
     for s in ev["seeds"]:
-        per_seed[s] = evaluate_seed(model, test, ev, ds, int(s), dtype, perception)
+        per_seed[s] = evaluate_seed(model, test, ev, ds, int(s), dtype, perception, stop_fn)
         if int(ev["chain_steps"]) > 0:
-            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, perception))
+            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, perception, stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
         mean, std = mean_std([v[m] for v in per_seed.values()])

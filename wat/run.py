@@ -7,6 +7,7 @@ objective). ``main`` is the thin Hydra shim; ``-m group=all`` sweeps every optio
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import subprocess
@@ -54,6 +55,11 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     """
     register_resolvers()
     paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
+    cfg = copy.deepcopy(cfg)
+    # one explicit store for everything in this run (a method that loads another run's checkpoint included)
+    OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
+    if not cfg.method.train_on_pseudo_transitions:
+        OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     chash = config_hash(resolved)
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
@@ -79,7 +85,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     meta = {"config": resolved, "config_hash": chash, "git_sha": tags["git_sha"], "step": sampler.step,
             "horizon": sampler.horizon, "train_sequences": len(train_ds), "test_sequences": len(test_ds)}
     tr = resolved["tracking"]
-    tracker: Any = NullTracker()
+    tracker: NullTracker | MLflowTracker = NullTracker()
     if tr["enabled"]:
         tracker = MLflowTracker(uri=tracking_uri(tr, paths["output_dir"]), experiment=tr["experiment"],
                                 run_name=f"{ds['name']}/{cfg.method.name}-{cfg.backbone.name}/{cfg.ablation.name}"
@@ -87,7 +93,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     n_params = sum(p.numel() for p in model.parameters())
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, tags, n_params, sampler.horizon, sampler.step)
     log.info("run directory %s", rdir)
-    with _opened(tracker) as t:
+    with tracker as t:
         if tr["enabled"]:
             log.info("MLflow run %s in %s", t.run_id, tracking_uri(tr, paths["output_dir"]))
         t.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
@@ -98,7 +104,8 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
         if ev["fid_mode"] not in ("paper", "standard"):
             raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
         perception = load_perception(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
-        scores = {"params": float(n_params), **evaluate(model, test_ds, ev, ds, trainer.dtype, perception)}
+        stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=train_ds)
+        scores = {"params": float(n_params), **evaluate(model, test_ds, ev, ds, trainer.dtype, perception, stop_fn)}
         t.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
         t.log_artifact(rdir / "last.pt")
@@ -107,20 +114,6 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
         tmp.replace(done)  # marks the run finished (atomically)
     log.info("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
     return metrics
-
-
-class _opened:
-    """Context manager over a tracker that may or may not be one itself."""
-
-    def __init__(self, tracker: Any) -> None:
-        self.tracker = tracker
-
-    def __enter__(self) -> Any:
-        return self.tracker.__enter__() if hasattr(self.tracker, "__enter__") else self.tracker
-
-    def __exit__(self, *exc: Any) -> None:
-        if hasattr(self.tracker, "__exit__"):
-            self.tracker.__exit__(*exc)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")

@@ -76,9 +76,15 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 class NullTracker:
-    """Tracks nothing (``tracking=none``)."""
+    """Tracks nothing (``tracking=none``); a context manager like :class:`MLflowTracker`."""
 
     run_id: str | None = None
+
+    def __enter__(self) -> NullTracker:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        pass
 
     def log_params(self, params: Mapping[str, Any]) -> None:  # noqa: D102
         pass

@@ -9,6 +9,7 @@ defaults:
 name: dlow
 train_on_pseudo_transitions: ${.stage1.train_on_pseudo_transitions}
 lr: 1.0e-4                   # DLow's mapping-network lr
+stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:
   _target_: baselines.dlow.DLow
   vae: ${method.stage1.model}

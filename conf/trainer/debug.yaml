@@ -1,7 +1,7 @@
 # Two tiny epochs (tests, smoke runs).
 epochs: 2
 epochs_fix: 1
-lr: ${dataset.lr.${backbone.name}}
+lr: ${method.lr}
 grad_clip: 100.0
 batch_size: 4
 samples_per_epoch: 8

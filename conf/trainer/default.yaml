@@ -2,7 +2,7 @@
 # Paper: 500 epochs; the embedded default is sized to train in a few minutes on 2 CPU cores.
 epochs: 30
 epochs_fix: 10
-lr: ${dataset.lr.${backbone.name}}
+lr: ${method.lr}
 grad_clip: 100.0          # max global norm, applied before the step (null disables)
 batch_size: ${dataset.train.batch_size}
 samples_per_epoch: ${dataset.train.samples_per_epoch}

@@ -19,7 +19,13 @@ class Predictor(nn.Module, abc.ABC):
 
     Subclasses implement :meth:`loss` (training objective on a :class:`MotionBatch`) and
     :meth:`sample` (draws from the learned prior at test time).
+
+    Attributes:
+        fixed_k: None, or the only number of samples :meth:`sample` can draw (DLow's mapping network
+            produces exactly K codes); evaluators that need fewer draw ``fixed_k`` and keep the first.
     """
+
+    fixed_k: int | None = None
 
     @abc.abstractmethod
     def loss(self, batch: MotionBatch, generator: torch.Generator | None) -> tuple[Tensor, dict[str, Tensor]]:

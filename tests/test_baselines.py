@@ -1,0 +1,336 @@
+"""Baselines (Action2Motion, ACTOR, DLow stages 1 and 2) and WAT behind the one Predictor interface.
+
+Every method is composed from its ``conf/method/*.yaml`` (tiny sizes by override) and instantiated with
+Hydra; batches come from the embedded synthetic data (horizon cropped to keep the recurrences short).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import compose_cfg, resolved
+from hydra.errors import InstantiationException
+from hydra.utils import instantiate
+from omegaconf import DictConfig
+from omegaconf.errors import MissingMandatoryValue
+
+import baselines.dlow as dlow_module
+from baselines.act2mot import (
+    STOP_STRATEGIES,
+    Act2Mot,
+    build_stop_strategy,
+    fixed_length_stop,
+    future_lengths,
+    learned_head_stop,
+    moving_average,
+    sampled_length_stop,
+    smoothed_variance_stop,
+    variance_stop,
+)
+from baselines.dlow import DLow, best_of_k_error, diversity_kernel
+from wat.config import register_resolvers
+from wat.data.build import load_split, make_sampler
+from wat.models.predictor import Predictor
+from wat.types import MotionBatch
+
+register_resolvers()
+
+METHODS = ["wat", "act2mot", "actor", "dlow_vae", "dlow"]
+H_TEST = 24  # cropped horizon of the test batch
+K_TEST = 3
+TINY_RNN = ["dataset.rnn.nz=4", "dataset.rnn.nh_rnn=8", "dataset.rnn.nh_mlp=[12]"]
+TINY = {
+    "wat": TINY_RNN,
+    "act2mot": ["method.model.nz=4", "method.model.nh=12", "method.model.nh_history=8"],
+    "actor": ["method.model.d_model=8", "method.model.n_head=2", "method.model.d_ff=16", "method.model.n_layer=1"],
+    "dlow_vae": TINY_RNN,
+    "dlow": TINY_RNN + ["method.model.nh_rnn=8", "method.model.nh_mlp=[12]", f"method.model.k={K_TEST}",
+                        "method.model.stage1_run_id=test-run"],
+}
+TEST_LR = {"wat": 3e-3, "act2mot": 3e-3, "actor": 2e-3, "dlow_vae": 3e-3, "dlow": 1e-2}
+# DLow maps codes through an untrained (random) stage-1 VAE here, which bounds its best-of-K error from below
+FALL = {"wat": 0.8, "act2mot": 0.8, "actor": 0.8, "dlow_vae": 0.8, "dlow": 0.9}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _single_thread() -> Iterator[None]:
+    """Tiny shapes gain nothing from intra-op threads, and the CPU is shared."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def batch(tmp_path_factory: pytest.TempPathFactory) -> MotionBatch:
+    """3 histories (plus their pseudo transitions) of the embedded data, horizon cropped to ``H_TEST``."""
+    d = tmp_path_factory.mktemp("data")
+    ds = resolved(compose_cfg([f"paths.data_dir={d}"]), "dataset")
+    assert ds["sampler"]["weakly_sup"]
+    sampler = make_sampler(load_split(ds, str(d), "train", with_transitions=False), ds)
+    full = sampler.sample(3, np.random.default_rng(0))
+    b = MotionBatch(history=full.history, future=full.future[:, :H_TEST], mask=full.mask[:, :H_TEST],
+                    end_index=full.end_index.clamp(max=H_TEST - 1), t0=full.t0, action=full.action,
+                    history_action=full.history_action)
+    assert (b.t0 > 0).any() and b.mask.sum() > 0
+    return b
+
+
+def compose_method(method: str) -> DictConfig:
+    return compose_cfg([f"method={method}", *TINY[method]])
+
+
+def build(method: str, monkeypatch: pytest.MonkeyPatch) -> tuple[Predictor, DictConfig]:
+    """Instantiate ``method`` from its config; DLow's stage 1 is built directly instead of from MLflow."""
+    cfg = compose_method(method)
+    if method == "dlow":
+        torch.manual_seed(1)
+        stage1 = instantiate(cfg.method.stage1.model).state_dict()
+        calls = []
+
+        def fake_load(run_id: str, tracking_uri: str) -> dict:
+            calls.append(run_id)
+            return stage1
+
+        monkeypatch.setattr(dlow_module, "load_stage1", fake_load)
+        torch.manual_seed(0)
+        model = instantiate(cfg.method.model)
+        assert calls == ["test-run"]
+        for k, v in model.vae.state_dict().items():
+            assert torch.equal(v, stage1[k]), k  # the "loaded" stage-1 weights are in place
+    else:
+        torch.manual_seed(0)
+        model = instantiate(cfg.method.model)
+    return model, cfg
+
+
+# -------------------------------------------------------------------------------------------- every method
+@pytest.mark.parametrize("method", METHODS)
+def test_config_and_shapes(method: str, batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    model, cfg = build(method, monkeypatch)
+    assert isinstance(model, Predictor) and cfg.method.name == method
+    if method != "wat":
+        assert isinstance(cfg.method.train_on_pseudo_transitions, bool)
+    total, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    assert total.shape == () and torch.isfinite(total) and total.requires_grad
+    assert terms and all(v.shape == () and torch.isfinite(v) and not v.requires_grad for v in terms.values())
+    expected = sum(float(model.weights[k]) * float(v) for k, v in terms.items())
+    assert float(total.detach()) == pytest.approx(expected, rel=1e-5)
+    model.eval()
+    with torch.no_grad():
+        y = model.sample(batch.history[:2], batch.action[:2], K_TEST, H_TEST, torch.Generator().manual_seed(0))
+    assert y.shape == (2, K_TEST, H_TEST, batch.history.shape[2]) and torch.isfinite(y).all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_seeded_determinism_and_noise(method: str, batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    model, _ = build(method, monkeypatch)
+    model.eval()  # dropout (ACTOR, WAT-transformer) draws from torch's global RNG, not the generator
+
+    def run(seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            total, _ = model.loss(batch, torch.Generator().manual_seed(seed))
+            y = model.sample(batch.history[:2], batch.action[:2], K_TEST, H_TEST, torch.Generator().manual_seed(seed))
+        return total, y
+
+    (l0, y0), (l0b, y0b), (_, y1) = run(0), run(0), run(1)
+    assert torch.equal(l0, l0b) and torch.equal(y0, y0b)
+    assert (y0 - y1).abs().max() > 1e-6  # other noise, other futures
+    assert (y0[:, 0] - y0[:, 1]).abs().max() > 1e-6  # the K samples of a row differ
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_loss_falls(method: str, batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    model, _ = build(method, monkeypatch)
+    torch.manual_seed(0)
+
+    def reference() -> float:
+        model.eval()
+        with torch.no_grad():
+            value = float(model.loss(batch, torch.Generator().manual_seed(123))[0])
+        model.train()
+        return value
+
+    before = reference()
+    opt = torch.optim.Adam(model.parameters(), lr=TEST_LR[method])
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(30):
+        total, _ = model.loss(batch, gen)
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        opt.step()
+    after = reference()
+    assert after < FALL[method] * before, (before, after)
+
+
+# --------------------------------------------------------------------------------------------------- DLow
+def test_dlow_trains_only_the_mapping_network(batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    model, _ = build("dlow", monkeypatch)
+    assert isinstance(model, DLow)
+    trainable = [n for n, p in model.named_parameters() if p.requires_grad]
+    assert trainable and not any(n.startswith("vae.") for n in trainable)
+    assert all(not p.requires_grad for p in model.vae.parameters())
+    frozen = {k: v.clone() for k, v in model.vae.state_dict().items()}
+    model.train()
+    assert model.training and not model.vae.training  # the VAE stays in eval mode
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)  # all parameters, as the trainer passes them
+    for _ in range(2):
+        total, _ = model.loss(batch, torch.Generator().manual_seed(0))
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        assert all(p.grad is None for p in model.vae.parameters())
+        assert model.head_a.weight.grad is not None and model.x_rnn.weight_ih_l0.grad is not None
+        opt.step()
+    for k, v in model.vae.state_dict().items():
+        assert torch.equal(v, frozen[k]), k
+    with pytest.raises(ValueError, match=f"k={K_TEST}"):
+        model.sample(batch.history[:1], batch.action[:1], K_TEST + 1, H_TEST, torch.Generator())
+
+
+def test_dlow_samples_share_one_eps(batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    model, _ = build("dlow", monkeypatch)
+    a, b = model.code_params(batch.history[:2], batch.action[:2])
+    assert a.shape == b.shape == (2, K_TEST, model.nz)
+    z, _, _ = model._codes(batch.history[:2], batch.action[:2], torch.Generator().manual_seed(0))
+    eps = (z - b) / a  # (B, K, nz): one eps per history
+    torch.testing.assert_close(eps, eps[:, :1].expand_as(eps), rtol=1e-4, atol=1e-4)
+
+
+def test_dlow_loss_terms_by_hand() -> None:
+    y = torch.zeros(1, 2, 3, 2)
+    y[0, 1] = 1.0  # ||Y_0 - Y_1||^2 = 6
+    assert float(diversity_kernel(y, 3.0)) == pytest.approx(np.exp(-2.0))
+    target = torch.zeros(1, 3, 2)
+    mask = torch.tensor([[1.0, 1.0, 0.0]])
+    assert float(best_of_k_error(y, target, mask)) == 0.0  # sample 0 is exact
+    y2 = y.clone()
+    y2[0, 0, 2] = 5.0  # an error on a masked frame does not count
+    assert float(best_of_k_error(y2, target, mask)) == 0.0
+    y2[0, 0, 0] = 10.0  # sample 0 now errs by 200 on a supervised frame; sample 1 errs by 2 * 2
+    assert float(best_of_k_error(y2, target, mask)) == pytest.approx(4.0)
+
+
+def test_dlow_needs_a_stage1_run_id() -> None:
+    cfg = compose_cfg(["method=dlow", *TINY_RNN])
+    with pytest.raises((InstantiationException, MissingMandatoryValue), match="stage1_run_id"):
+        instantiate(cfg.method.model)  # `???` in conf/method/dlow.yaml
+    with pytest.raises(InstantiationException, match="stage1_run_id"):
+        instantiate(cfg.method.model, stage1_run_id="")
+
+
+@pytest.mark.slow
+def test_dlow_loads_stage1_from_mlflow(tmp_path: Path) -> None:
+    """``load_stage1`` finds the stage-1 run's ``last.pt`` artifact as ``wat.run`` logs it."""
+    from mlflow.tracking import MlflowClient
+
+    uri = "sqlite:///" + str(tmp_path / "mlflow.db")
+    client = MlflowClient(uri)
+    exp = client.create_experiment("wat")
+    cfg = compose_cfg(["method=dlow", *TINY_RNN, "method.model.k=2", f"tracking.uri={uri}"])
+    torch.manual_seed(3)
+    stage1 = instantiate(cfg.method.stage1.model).state_dict()
+    ckpt = tmp_path / "last.pt"
+    torch.save({"model": stage1, "epoch": 1}, ckpt)
+    good = client.create_run(exp, tags={"method": "dlow_vae"}).info.run_id
+    client.log_artifact(good, str(ckpt))
+    wrong = client.create_run(exp, tags={"method": "wat"}).info.run_id
+    client.log_artifact(wrong, str(ckpt))
+    empty = client.create_run(exp, tags={"method": "dlow_vae"}).info.run_id
+    loaded = dlow_module.load_stage1(good, uri)
+    assert set(loaded) == set(stage1) and all(torch.equal(loaded[k], stage1[k]) for k in stage1)
+    cfg.method.model.stage1_run_id = good
+    model = instantiate(cfg.method.model)
+    assert all(torch.equal(v, stage1[k]) for k, v in model.vae.state_dict().items())
+    with pytest.raises(ValueError, match="dlow_vae"):
+        dlow_module.load_stage1(wrong, uri)
+    with pytest.raises(ValueError, match="last.pt"):
+        dlow_module.load_stage1(empty, uri)
+
+
+# ------------------------------------------------------------------------------------------ Action2Motion
+def test_act2mot_stop_head(batch: MotionBatch) -> None:
+    cfg = compose_cfg(["method=act2mot", *TINY["act2mot"], "method.model.stop_head=true",
+                       "+method.model.weights.stop=1.0"])
+    model = instantiate(cfg.method.model)
+    assert isinstance(model, Act2Mot)
+    _, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    assert set(terms) == {"rec", "kl", "stop"}
+    with torch.no_grad():
+        y, p = model.sample_with_stop(batch.history[:2], batch.action[:2], 2, H_TEST, torch.Generator())
+    assert y.shape[:3] == (2, 2, H_TEST) and p is not None and p.shape == (2, 2, H_TEST)
+    assert ((p >= 0) & (p <= 1)).all()
+    with pytest.raises(InstantiationException, match="stop"):
+        instantiate(compose_cfg(["method=act2mot", "method.model.stop_head=true"]).method.model)
+
+
+def test_stop_strategies() -> None:
+    t_his, horizon, d = 3, 20, 2
+    g = torch.Generator().manual_seed(0)
+    # settles at future frame 8 (full-timeline frame 11), with frame-level jitter on top
+    clean = torch.cat([torch.linspace(0, 2, t_his + 9), torch.full((horizon - 9,), 2.0)])
+    motion = clean.view(1, -1, 1).repeat(1, 1, d) + 0.05 * torch.randn(1, t_his + horizon, d, generator=g)
+    action = torch.tensor([1])
+    raw = variance_stop(motion, action, window=5, threshold=0.02, min_len=5)
+    assert int(raw[0]) == t_his + horizon - 1  # jitter: WAT's rule never fires
+    smooth = smoothed_variance_stop(motion, action, smooth_width=9, window=5, threshold=0.02, min_len=5, t_his=t_his)
+    assert t_his + 8 <= int(smooth[0]) < t_his + horizon - 1
+    torch.testing.assert_close(moving_average(torch.ones(1, 7, 2), 3), torch.ones(1, 7, 2))
+
+    two = motion.repeat(2, 1, 1)
+    acts = torch.tensor([0, 1])
+    fixed = fixed_length_stop(two, acts, mean_lengths=torch.tensor([4.4, 100.0]), t_his=t_his, min_len=5)
+    assert fixed.tolist() == [t_his + 4 - 1, t_his + horizon - 1]  # rounded; clamped to the last frame
+    assert int(fixed_length_stop(two[:1], acts[:1], mean_lengths=torch.tensor([1.0]), t_his=t_his, min_len=9)) == 8
+
+    pools = [torch.tensor([5, 7]), torch.tensor([2])]
+    many = motion.repeat(200, 1, 1)
+    acts = torch.arange(200) % 2
+    s1, s2 = (sampled_length_stop(many, acts, lengths=pools, t_his=t_his, min_len=1,
+                                  generator=torch.Generator().manual_seed(0)) for _ in range(2))
+    assert torch.equal(s1, s2)
+    assert set((s1[acts == 0] - t_his + 1).tolist()) == {5, 7} and set((s1[acts == 1] - t_his + 1).tolist()) == {2}
+
+    prob = torch.tensor([[0.1, 0.2, 0.9, 0.95], [0.0, 0.0, 0.0, 0.0]])
+    assert learned_head_stop(prob, t_his=3, min_len=1, threshold=0.5).tolist() == [3 + 2 - 1, 3 + 4 - 1]
+
+    seqs = {"a": [np.zeros((10, 2)), np.zeros((13, 2))], "b": [np.zeros((6, 2))]}
+    lengths = future_lengths(seqs, ["a", "b"], t_his=3)
+    assert [x.tolist() for x in lengths] == [[7, 10], [3]]
+
+
+def test_stop_strategy_from_config(tmp_path: Path) -> None:
+    """The ``stop`` node of act2mot.yaml is a Hydra partial completed with the training split."""
+    cfg = compose_cfg(["method=act2mot", f"paths.data_dir={tmp_path}"])
+    ds = resolved(cfg, "dataset")
+    train = load_split(ds, str(tmp_path), "train", with_transitions=False)
+    assert cfg.method.stop.strategy in STOP_STRATEGIES
+    t_total = train.t_his + ds["max_len"] - train.t_his + ds["sampler"]["padding"]
+    motion = torch.zeros(4, t_total, train.n_features)
+    action = torch.tensor([0, 1, 2, 3])
+    for name in STOP_STRATEGIES:
+        factory = instantiate(cfg.method.stop, strategy=name)
+        if name == "learned_head":
+            with pytest.raises(ValueError, match="sample_with_stop"):
+                factory(dataset=train)
+            continue
+        stop = factory(dataset=train)(motion, action, torch.Generator().manual_seed(0))
+        assert stop.shape == (4,) and stop.dtype == torch.int64
+        assert ((stop >= ds["min_len"] - 1) & (stop <= t_total - 1)).all()
+    stop = instantiate(cfg.method.stop, strategy="sampled_length")(dataset=train)
+    lens = stop(motion.repeat(50, 1, 1), torch.zeros(200, dtype=torch.long), torch.Generator().manual_seed(0))
+    pool = {len(s) - train.t_his for s in train.sequences[train.actions[0]]}
+    assert set((lens - train.t_his + 1).tolist()) <= pool  # lengths come from the action's training split
+    with pytest.raises(ValueError, match="unknown"):
+        build_stop_strategy(strategy="nope", smooth_width=3, smooth_threshold=0.1, window=5, threshold=0.1,
+                            min_len=1, dataset=train)
+
+
+def test_wat_does_not_import_baselines() -> None:
+    root = Path(__file__).resolve().parents[1] / "wat"
+    offenders = [str(p) for p in root.rglob("*.py")
+                 if "import baselines" in p.read_text() or "from baselines" in p.read_text()]
+    assert offenders == []
