@@ -24,5 +24,5 @@ def lint(session: nox.Session) -> None:
 @nox.session(venv_backend="none")
 def bench(session: nox.Session) -> None:
     """Speed benchmarks (JSON on stdout)."""
-    for script in ("benchmarks/sampler.py", "benchmarks/train_step.py", "benchmarks/dtw.py"):
+    for script in ("benchmarks/sampler.py", "benchmarks/train_step.py", "benchmarks/dtw.py", "benchmarks/eval.py"):
         session.run("python", script, *session.posargs)

@@ -154,6 +154,20 @@ def test_baselines_train_evaluate_and_log_every_metric(tmp_path: Path, method: s
         assert key in m and np.isfinite(m[key]), key
     r = _runs(tmp_path).iloc[0]
     assert r["tags.method"] == method and r["status"] == "FINISHED"
+    if method == "act2mot":  # the stop-strategy selection on the training split runs on its checkpoint
+        import contextlib
+        import io
+
+        from baselines.select_stop import CANDIDATES, main
+
+        (ck,) = list((tmp_path / "out" / "runs").rglob("last.pt"))
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            main([str(ck), "--histories", "1", "--k", "2"])
+        lines = [json.loads(x) for x in buf.getvalue().splitlines()]
+        assert [x["strategy"] for x in lines[:-1]] == list(CANDIDATES)
+        best = min(lines[:-1], key=lambda x: x["length_error"])["strategy"]
+        assert lines[-1] == {"selected": best}
 
 
 def test_dlow_second_stage_loads_the_first_by_run_id(tmp_path: Path) -> None:

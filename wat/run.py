@@ -56,6 +56,8 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     register_resolvers()
     paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
     cfg = copy.deepcopy(cfg)
+    for k, v in paths.items():  # absolute, so the stored config still points at them from anywhere
+        OmegaConf.update(cfg, f"paths.{k}", v)
     # one explicit store for everything in this run (a method that loads another run's checkpoint included)
     OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
     if not cfg.method.train_on_pseudo_transitions:

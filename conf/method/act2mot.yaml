@@ -29,7 +29,7 @@ model:
 stop:
   _target_: baselines.act2mot.build_stop_strategy
   _partial_: true
-  strategy: sampled_length
+  strategy: fixed_length     # selected on the training split by `python -m baselines.select_stop` (docs/baselines.md)
   smooth_width: 9                              # smoothed_variance: moving-average width (odd)
   smooth_threshold: ${dataset.stop.threshold}  # smoothed_variance: its own delta (tune on validation)
   window: ${dataset.stop.window}

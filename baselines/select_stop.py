@@ -1,0 +1,89 @@
+"""Choose Action2Motion's stop strategy on the training split (paper §4.3: "we tested different stopping
+strategies ... and report the one that gave the best results").
+
+``python -m baselines.select_stop CHECKPOINT [--histories N] [--k K]`` loads a trained ``act2mot`` run's
+``last.pt`` (its resolved config is stored inside), draws ``N`` training histories per action, samples
+``K`` futures with the GT label, stops them with every motion-based strategy of
+:mod:`baselines.act2mot`, and scores each by the mean absolute error between the predicted and the GT
+future length of each history (the selection criterion: a stop strategy's job is the length) and, for
+information, by ADE_w. ADE_w is not the criterion: it divides the DTW cost by the path length, so a
+sample that never stops and holds a pose near the GT end pose dilutes its error with cheap cells and
+scores well (observed: the variance rule, which never fires on Action2Motion's jitter, has the lowest
+ADE_w). It prints one JSON line per strategy and the selection. Only the training split is read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from hydra.utils import instantiate
+from omegaconf import OmegaConf
+
+from baselines.act2mot import build_stop_strategy
+from wat.config import register_resolvers
+from wat.data.build import load_split
+from wat.evaluate import draw_histories
+from wat.metrics import ade_dtw, stop_lengths
+
+CANDIDATES = ("variance", "fixed_length", "sampled_length", "smoothed_variance")
+
+
+@torch.no_grad()
+def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, ds: dict, histories: int, k: int,
+                     seed: int) -> dict[str, dict[str, float]]:
+    """ADE_w and length error of each candidate strategy on training histories (GT label only)."""
+    rng = np.random.default_rng(seed)
+    gen = torch.Generator().manual_seed(seed)
+    t_his = train.t_his
+    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
+    hist = draw_histories(train, histories, rng)
+    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist]))
+    labels = torch.tensor([a for a, _ in hist])
+    y = model.sample(x, labels, k, horizon, gen)  # (B, K, H, D)
+    full = torch.cat([x[:, None].expand(-1, k, -1, -1), y], 2).flatten(0, 1)
+    gt = [torch.from_numpy(s[t_his:]) for _, s in hist]
+    gt_len = torch.tensor([len(g) for g in gt])
+    gt_pad = torch.zeros(len(gt), int(gt_len.max()), y.shape[-1])
+    for i, g in enumerate(gt):
+        gt_pad[i, : len(g)] = g
+    out = {}
+    for name in CANDIDATES:
+        fn = build_stop_strategy(**{**stop_cfg, "strategy": name}, dataset=train)
+        lens = stop_lengths(fn(full, labels.repeat_interleave(k), torch.Generator().manual_seed(seed + 1)), t_his)
+        lens = lens.view(len(hist), k)
+        out[name] = {"ade_w": float(ade_dtw(y, lens, gt_pad, gt_len).mean()),
+                     "length_error": float((lens.float().mean(1) - gt_len.float()).abs().mean()),
+                     "pred_len": float(lens.float().mean()), "gt_len": float(gt_len.float().mean())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """CLI (see the module docstring)."""
+    p = argparse.ArgumentParser(prog="python -m baselines.select_stop")
+    p.add_argument("checkpoint", type=Path, help="last.pt of a method=act2mot run")
+    p.add_argument("--histories", type=int, default=10, help="training histories per action")
+    p.add_argument("--k", type=int, default=10)
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    register_resolvers()
+    ck = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
+    cfg = OmegaConf.create(ck["meta"]["config"])
+    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
+    train = load_split(ds, cfg.paths.data_dir, "train", with_transitions=False)
+    model = instantiate(cfg.method.model)
+    model.load_state_dict(ck["model"])
+    model.eval()
+    stop_cfg = {k: v for k, v in OmegaConf.to_container(cfg.method.stop, resolve=True).items()
+                if k not in ("_target_", "_partial_", "strategy")}
+    scores = score_strategies(model, train, stop_cfg, ds, a.histories, a.k, a.seed)
+    for name, s in scores.items():
+        print(json.dumps({"strategy": name, **{k: round(v, 4) for k, v in s.items()}}))
+    print(json.dumps({"selected": min(scores, key=lambda n: scores[n]["length_error"])}))
+
+
+if __name__ == "__main__":
+    main()
