@@ -105,6 +105,14 @@ def _cli(tmp: Path, args: list[str], timeout: int = 600) -> subprocess.Completed
                           timeout=timeout)
 
 
+def test_bad_eval_mode_fails_before_any_work(tmp_path: Path) -> None:
+    from wat.data.dataset import DataError
+
+    with pytest.raises(DataError, match="eval.fid_mode"):
+        run(_cfg(tmp_path, ["eval.fid_mode=centred"]))
+    assert not (tmp_path / "out").exists() or not list((tmp_path / "out").rglob("*.pt"))
+
+
 def test_bad_input_is_one_line_and_exit_1(tmp_path: Path) -> None:
     p = _cli(tmp_path, ["dataset=grab", *FAST])
     assert p.returncode == 1

@@ -70,6 +70,9 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
         metrics = json.loads(done.read_text())
         log.info("already finished: %s (config %s); not retrained", rdir, chash)
         return metrics
+    ev = resolved["eval"]
+    if ev["fid_mode"] not in ("paper", "standard"):  # checked before any work is done
+        raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
     ds = resolved["dataset"]
     train_ds = load_split(ds, paths["data_dir"], "train", with_transitions=ds["sampler"]["gt_transi"])
     test_ds = load_split(ds, paths["data_dir"], "test", with_transitions=False)
@@ -89,7 +92,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     tr = resolved["tracking"]
     tracker: NullTracker | MLflowTracker = NullTracker()
     if tr["enabled"]:
-        tracker = MLflowTracker(uri=tracking_uri(tr, paths["output_dir"]), experiment=tr["experiment"],
+        tracker = MLflowTracker(uri=tr["uri"], experiment=tr["experiment"],
                                 run_name=f"{ds['name']}/{cfg.method.name}-{cfg.backbone.name}/{cfg.ablation.name}"
                                 f"/seed{cfg.seed}", tags=tags, parent_run_id=None)
     n_params = sum(p.numel() for p in model.parameters())
@@ -97,14 +100,11 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     log.info("run directory %s", rdir)
     with tracker as t:
         if tr["enabled"]:
-            log.info("MLflow run %s in %s", t.run_id, tracking_uri(tr, paths["output_dir"]))
+            log.info("MLflow run %s in %s", t.run_id, tr["uri"])
         t.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         t.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         fit = trainer.fit(model, sampler, seed=int(cfg.seed), run_dir=rdir, tracker=t, meta=meta,
                           val_sampler=val_sampler, callbacks=callbacks)
-        ev = resolved["eval"]
-        if ev["fid_mode"] not in ("paper", "standard"):
-            raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
         perception = load_perception(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=train_ds)
         scores = {"params": float(n_params), **evaluate(model, test_ds, ev, ds, trainer.dtype, perception, stop_fn)}
