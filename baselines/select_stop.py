@@ -26,7 +26,7 @@ from omegaconf import OmegaConf
 from baselines.act2mot import build_stop_strategy
 from wat.config import register_resolvers
 from wat.data.build import load_split
-from wat.evaluate import draw_histories
+from wat.evaluate import draw_histories, gt_futures
 from wat.metrics import ade_dtw, stop_lengths
 
 CANDIDATES = ("variance", "fixed_length", "sampled_length", "smoothed_variance")
@@ -45,11 +45,7 @@ def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, ds: 
     labels = torch.tensor([a for a, _ in hist])
     y = model.sample(x, labels, k, horizon, gen)  # (B, K, H, D)
     full = torch.cat([x[:, None].expand(-1, k, -1, -1), y], 2).flatten(0, 1)
-    gt = [torch.from_numpy(s[t_his:]) for _, s in hist]
-    gt_len = torch.tensor([len(g) for g in gt])
-    gt_pad = torch.zeros(len(gt), int(gt_len.max()), y.shape[-1])
-    for i, g in enumerate(gt):
-        gt_pad[i, : len(g)] = g
+    gt_pad, gt_len = gt_futures(hist, t_his, y.dtype)
     out = {}
     for name in CANDIDATES:
         fn = build_stop_strategy(**{**stop_cfg, "strategy": name}, dataset=train)

@@ -75,6 +75,15 @@ def draw_histories(ds: MotionDataset, per_action: int, rng: np.random.Generator)
     return out
 
 
+def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """GT futures of drawn histories, zero-padded: ``(B, T_max, D)`` and their lengths ``(B,)``."""
+    lens = torch.tensor([len(s) - t_his for _, s in hist])
+    out = torch.zeros(len(hist), int(lens.max()), hist[0][1].shape[1], dtype=dtype)
+    for j, (_, s) in enumerate(hist):
+        out[j, : len(s) - t_his] = torch.from_numpy(s[t_his:]).to(dtype)
+    return out, lens
+
+
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
                   dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
@@ -111,11 +120,7 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
         acc["pred_len"] += lens.float().mean(1).tolist()
         acc["stopped"] += (lens < horizon).float().mean(1).tolist()
         gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
-        gt = [torch.from_numpy(s[t_his:]).to(dtype) for _, s in chunk]
-        gt_len = torch.tensor([len(g) for g in gt])
-        gt_pad = torch.zeros(b, int(gt_len.max()), y.shape[-1], dtype=dtype)
-        for j, g in enumerate(gt):
-            gt_pad[j, : len(g)] = g
+        gt_pad, gt_len = gt_futures(chunk, t_his, dtype)
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
         acc["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
         acc["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()

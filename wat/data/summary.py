@@ -51,10 +51,11 @@ def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: flo
               step: float | str, step_quantile: float, max_t0: int, stop_window: int,
               stop_threshold: float) -> dict[str, Any]:
     """Statistics of a dataset (see the module docstring). All values are plain Python types."""
-    lengths = np.concatenate([v for v in train.lengths().values()] + [v for v in test.lengths().values()])
+    tr_len, te_len = train.lengths(), test.lengths()
+    lengths = np.concatenate(list(tr_len.values()) + list(te_len.values()))
     per_action = {}
     for a in train.actions:
-        la = np.concatenate([train.lengths()[a], test.lengths()[a]])
+        la = np.concatenate([tr_len[a], te_len[a]])
         per_action[a] = {"min": int(la.min()), "median": float(np.median(la)), "max": int(la.max()),
                          "ratio": round(float(la.max() / la.min()), 2)}
     step_v = estimate_step(train.raw, step_quantile) if step == "auto" else float(step)
