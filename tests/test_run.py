@@ -99,6 +99,20 @@ def test_non_finite_loss_marks_run_failed(tmp_path: Path) -> None:
     assert not list((tmp_path / "out" / "runs").rglob("metrics.json"))
 
 
+def test_interrupting_exception_marks_run_killed_with_extra_tags(tmp_path: Path) -> None:
+    class Pruned(Exception):
+        pass
+
+    def prune(epoch: int, metrics: object) -> None:
+        raise Pruned
+
+    with pytest.raises(Pruned):
+        run(_cfg(tmp_path, []), callbacks=[prune], tags={"study": "s1", "trial": 3}, killed_by=(Pruned,))
+    r = _runs(tmp_path).iloc[0]
+    assert r["status"] == "KILLED" and r["tags.study"] == "s1" and r["tags.trial"] == "3"
+    assert "Pruned" in r["tags.error"]
+
+
 def _cli(tmp: Path, args: list[str], timeout: int = 600) -> subprocess.CompletedProcess:
     env = {**os.environ, "WAT_OUTPUT_DIR": str(tmp / "out"), "WAT_DATA_DIR": str(tmp / "data")}
     return subprocess.run([sys.executable, "-m", "wat.run", *args], cwd=tmp, env=env, capture_output=True, text=True,

@@ -13,6 +13,7 @@ import logging
 import subprocess
 import sys
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any
 
 import hydra
@@ -47,11 +48,20 @@ def run_dir_for(cfg: DictConfig, output_dir: str, chash: str) -> Path:
             / f"seed{cfg.seed}-{chash}")
 
 
-def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[str, float]:
+def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
+        parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> dict[str, float]:
     """Train and evaluate one configuration; return its final metrics.
 
     A run whose directory already holds ``metrics.json`` (same config hash) is not retrained: its
     metrics are returned. An interrupted run resumes from its last checkpoint.
+
+    Args:
+        cfg: the composed config (``python -m wat.run``'s, or Hydra's compose API's).
+        callbacks: called ``(epoch, metrics)`` after every epoch (e.g. to report to a pruner).
+        tags: extra MLflow tags (e.g. ``study``, ``trial``).
+        parent_run_id: nest the MLflow run under this run (default: ``WAT_MLFLOW_PARENT_RUN_ID``).
+        killed_by: exception types that mark the MLflow run KILLED rather than FAILED (e.g. a pruned
+            trial); the exception still propagates.
     """
     register_resolvers()
     paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
@@ -86,7 +96,8 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     model = instantiate(cfg.method.model)
     trainer = Trainer(**resolved["trainer"])
     tags = {"dataset": ds["name"], "method": cfg.method.name, "backbone": cfg.backbone.name,
-            "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha()}
+            "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
+            **{k: str(v) for k, v in (tags or {}).items()}}
     meta = {"config": resolved, "config_hash": chash, "git_sha": tags["git_sha"], "step": sampler.step,
             "horizon": sampler.horizon, "train_sequences": len(train_ds), "test_sequences": len(test_ds)}
     tr = resolved["tracking"]
@@ -94,7 +105,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None) -> dict[s
     if tr["enabled"]:
         tracker = MLflowTracker(uri=tr["uri"], experiment=tr["experiment"],
                                 run_name=f"{ds['name']}/{cfg.method.name}-{cfg.backbone.name}/{cfg.ablation.name}"
-                                f"/seed{cfg.seed}", tags=tags, parent_run_id=None)
+                                f"/seed{cfg.seed}", tags=tags, parent_run_id=parent_run_id, killed_by=killed_by)
     n_params = sum(p.numel() for p in model.parameters())
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, tags, n_params, sampler.horizon, sampler.step)
     log.info("run directory %s", rdir)

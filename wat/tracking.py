@@ -108,15 +108,17 @@ class MLflowTracker:
         run_name: display name of the run.
         tags: run tags (``dataset``, ``method``, ``backbone``, ``ablation``, ``seed``, ``config_hash``, ...).
         parent_run_id: nest under this run (None: read ``WAT_MLFLOW_PARENT_RUN_ID``, if set).
+        killed_by: exception types (besides ``KeyboardInterrupt``) that end the run KILLED, not FAILED.
     """
 
     def __init__(self, *, uri: str, experiment: str, run_name: str, tags: Mapping[str, str],
-                 parent_run_id: str | None) -> None:
+                 parent_run_id: str | None, killed_by: tuple[type[BaseException], ...] = ()) -> None:
         self.uri = uri
         self.experiment = experiment
         self.run_name = run_name
         self.tags = dict(tags)
         self.parent_run_id = parent_run_id or os.environ.get(PARENT_ENV) or None
+        self.killed_by = (KeyboardInterrupt, *killed_by)
         self.run_id: str | None = None
         self._client: Any = None
 
@@ -134,7 +136,7 @@ class MLflowTracker:
         return self
 
     def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: Any) -> None:
-        status = "FINISHED" if exc_type is None else "FAILED"
+        status = "FINISHED" if exc_type is None else "KILLED" if issubclass(exc_type, self.killed_by) else "FAILED"
         if exc is not None:
             self._client.set_tag(self.run_id, "error", f"{exc_type.__name__}: {exc}"[:5000])
         self._client.set_terminated(self.run_id, status=status)
