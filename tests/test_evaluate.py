@@ -12,7 +12,7 @@ from conftest import ramp, write_official
 
 from wat.data.candidates import build_candidates
 from wat.data.dataset import MotionDataset
-from wat.evaluate import evaluate, evaluate_chains, evaluate_seed
+from wat.evaluate import evaluate, evaluate_chains, evaluate_seed, showcase
 from wat.metrics import frechet_distance
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
@@ -55,11 +55,15 @@ def test_split(tmp_path: Path) -> MotionDataset:
 
 DS = {"max_len": 30, "min_len": 8, "sampler": {"padding": 10}, "stop": {"window": 3, "threshold": 1e-6}}
 EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "exact", "seeds": [1, 2],
-      "chain_steps": 3, "chain_histories_per_action": 1}
+      "chain_steps": 3, "chain_histories_per_action": 1, "figure_samples": 2}
 
 
 def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> None:
-    m = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, perception=None)
+    m, groups = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, perception=None)
+    # 4 histories x 2 labels groups, K = 3 lengths each; the group means are the metrics
+    assert groups["label"].tolist() == [0, 1] * 4 and groups["lengths"].shape == (8, 3)
+    assert (groups["lengths"] == 12).all() and groups["div"].mean() == pytest.approx(m["div"])
+    assert groups["ade"].shape == (4,) and groups["ade"].mean() == pytest.approx(m["ade"])
     # moves for 12 frames then is static: stop at the first frame whose 3-frame window is constant,
     # i.e. future frame index 11 -> timeline frame 5 + 11 = 16 -> predicted length 12
     assert m["pred_len"] == pytest.approx(12.0) and m["stopped"] == 1.0
@@ -102,10 +106,24 @@ def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) ->
 
 
 def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
-    out = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, perception=None)
+    out, groups = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, perception=None)
     for m in ("div", "ade", "step3_div"):
         vals = [out[f"{m}_seed1"], out[f"{m}_seed2"]]
         assert out[m] == pytest.approx(np.mean(vals)) and out[f"{m}_std"] == pytest.approx(np.std(vals))
+    assert groups["seed"].tolist() == [1] * 8 + [2] * 8 and groups["ade_seed"].tolist() == [1] * 4 + [2] * 4
+    assert groups["div_w"][groups["seed"] == 2].mean() == pytest.approx(out["div_w_seed2"])
+
+
+def test_showcase_is_one_fixed_history_for_every_label(test_split: MotionDataset) -> None:
+    a = showcase(Scripted(move=12), test_split, EV, DS, torch.float64)
+    b = showcase(Scripted(move=4), test_split, EV, DS, torch.float64)
+    np.testing.assert_array_equal(a["history"], b["history"])  # independent of the method
+    assert a["history"].shape == (5, 2) and a["samples"].shape == (2, 2, 30 - 5 + 10, 2)
+    assert (a["lengths"] == 12).all() and (b["lengths"] == 4).all()  # stops once the 3-frame window is static
+    assert a["chain"].shape == (3, 2, 35, 2) and a["chain_labels"].shape == (3,)
+    # step 2 starts from step 1's stop: its first frame moves on from step 1's frame at the stop
+    stop1 = int(a["chain_lengths"][0, 0])
+    np.testing.assert_allclose(a["chain"][1, 0, 0], a["chain"][0, 0, stop1 - 1] + [0.1, 0.0])
 
 
 @pytest.mark.skipif(not OFFICIAL.is_dir(), reason=f"official WAT files not found at {OFFICIAL}")

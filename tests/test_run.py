@@ -58,7 +58,14 @@ def test_run_tracks_and_skips_finished(tmp_path: Path) -> None:
     hist = client.get_metric_history(r["run_id"], "train_loss")
     assert [h.step for h in hist] == [0, 1]  # one value per epoch
     arts = {a.path for a in client.list_artifacts(r["run_id"])}
-    assert {"config.yaml", "last.pt"} <= arts
+    assert {"config.yaml", "last.pt", "eval_samples.npz"} <= arts
+    assert r["metrics.data_actions"] == 6 and r["metrics.data_transitions"] > 0  # Table-1 numbers of the run's data
+    assert r["metrics.data_len_min"] >= 30 and r["metrics.data_len_max"] <= 120
+    (npz,) = list((tmp_path / "out" / "runs").rglob("eval_samples.npz"))
+    with np.load(npz) as z:
+        assert z["groups_lengths"].shape == (2 * 6 * 6, 3)  # quick protocol: 2 histories x 6 actions x 6 labels, K 3
+        assert z["show_samples"].shape == (6, 2, 120 - 10 + 20, 72) and z["show_chain"].shape[0] == 2
+        assert list(z["actions"]) == ["walk", "wave", "drink", "squat", "stand_up", "kick"]
     # same command again: not retrained, same metrics, no new run
     assert run(_cfg(tmp_path, [])) == m
     assert len(_runs(tmp_path)) == 1

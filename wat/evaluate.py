@@ -24,7 +24,9 @@ computed per step on that step's segment, its classifier input being its ``t_his
 followed by the new segment. Reported as ``step<s>_<metric>``.
 
 Each metric is reported as the mean over seeds (``<name>``) and the std over seeds (``<name>_std``,
-``np.std`` ddof 0 like the official CSV).
+``np.std`` ddof 0 like the official CSV). ``evaluate`` also returns the per-(history, label) values
+behind the means (the distributions the report figures plot), and ``showcase`` draws a few samples
+from one fixed test history (the same for every method on a dataset) for the qualitative figures.
 """
 
 from __future__ import annotations
@@ -87,8 +89,14 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
                   dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
-                  ) -> dict[str, float]:
-    """All metrics for one evaluation seed (see the module docstring)."""
+                  ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """All metrics for one evaluation seed (see the module docstring).
+
+    Returns:
+        ``(metrics, groups)``: the seed's metric values, and per (history, label) group ``g`` of
+        ``G = histories x labels`` groups: ``label`` (G,), ``div`` (G,), ``div_w`` (G,), ``lengths``
+        (G, K) predicted future lengths; ``ade`` / ``ade_w`` (B,) per history (GT label only).
+    """
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
@@ -97,6 +105,7 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
     div_frames = int(ds["max_len"]) - t_his
     hist = draw_histories(test, int(ev["histories_per_action"]), rng)
     acc: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
+    group_lens: list[torch.Tensor] = []
     feats: list[torch.Tensor] = []
     hits: list[torch.Tensor] = []
     model.eval()
@@ -117,6 +126,7 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
             f, ok = _perceive(perception, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
+        group_lens.append(lens)
         acc["pred_len"] += lens.float().mean(1).tolist()
         acc["stopped"] += (lens < horizon).float().mean(1).tolist()
         gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
@@ -127,7 +137,9 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
     out = {m: float(np.mean(v)) for m, v in acc.items()}
     if perception is not None:
         out.update(_distribution_scores(perception, torch.cat(feats), torch.cat(hits)))
-    return out
+    groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).numpy(),
+              **{m: np.asarray(acc[m]) for m in ("div", "div_w", "ade", "ade_w")}}
+    return out, groups
 
 
 def _perceive(p: Perception, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
@@ -143,6 +155,26 @@ def _distribution_scores(p: Perception, feats: torch.Tensor, hits: torch.Tensor)
     return {"acc": 100.0 * float(hits.float().mean()),
             "fid_tr": frechet_distance(mu, sigma, *p.gt["train"]),
             "fid_te": frechet_distance(mu, sigma, *p.gt["test"])}
+
+
+def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, ds: Mapping[str, Any],
+                stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One step of a label-sequence recursion for ``N`` chains with histories ``cur`` (N, t_his, D).
+
+    Draws one continuation per chain (a method with a fixed K draws K and keeps the first).
+
+    Returns:
+        ``y`` (N, H, D) the step's prediction, ``full`` (N, t_his+H, D) history and prediction,
+        ``stop`` (N,) the stop frames on ``full``'s timeline and the next histories (N, t_his, D):
+        the ``t_his`` frames ending at each stop.
+    """
+    t_his = cur.shape[1]
+    y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
+    full = torch.cat([cur, y], dim=1)
+    stop = _stops(full, lab, ds, stop_fn, stop_gen)
+    idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (N, t_his) frames up to the stop
+    return y, full, stop, torch.gather(full, 1, idx[:, :, None].expand(-1, -1, full.shape[-1]))
 
 
 @torch.no_grad()
@@ -165,10 +197,7 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
     model.eval()
     for s in range(steps):
         lab = labels[:, s].repeat_interleave(k)  # (B*K,)
-        # one continuation per chain (a method with a fixed K draws K and keeps the first)
-        y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (B*K, H, D)
-        full = torch.cat([cur, y], dim=1)  # (B*K, t_his+H, D)
-        stop = _stops(full, lab, ds, stop_fn, stop_gen)
+        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, ds, stop_fn, gen, stop_gen)
         lens = stop_lengths(stop, t_his).view(b, k)
         yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
@@ -178,20 +207,25 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
             f, ok = _perceive(perception, full, stop, lab)
             res.update(_distribution_scores(perception, f, ok))
         out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
-        idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (B*K, t_his) frames up to the stop
-        cur = torch.gather(full, 1, idx[:, :, None].expand(-1, -1, full.shape[-1]))
+        cur = cur_next
     return out
 
 
 def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any],
-             dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None) -> dict[str, float]:
+             dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+             ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``).
 
     ``stop_fn`` replaces the variance stop for methods whose samples it does not suit (Action2Motion).
+
+    Returns:
+        ``(metrics, groups)``: ``groups`` holds :func:`evaluate_seed`'s per-group arrays of every
+        seed concatenated, with ``seed`` (G,) and ``ade_seed`` (B,) saying which seed each row is from.
     """
-    per_seed = {}
+    per_seed, groups = {}, []
     for s in ev["seeds"]:
-        per_seed[s] = evaluate_seed(model, test, ev, ds, int(s), dtype, perception, stop_fn)
+        per_seed[s], g = evaluate_seed(model, test, ev, ds, int(s), dtype, perception, stop_fn)
+        groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
         if int(ev["chain_steps"]) > 0:
             per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, perception, stop_fn))
     out: dict[str, float] = {}
@@ -200,4 +234,50 @@ def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: M
         out[m], out[f"{m}_std"] = mean, std
         for s, v in per_seed.items():
             out[f"{m}_seed{s}"] = v[m]
+    return out, {k: np.concatenate([g[k] for g in groups]) for k in groups[0]}
+
+
+@torch.no_grad()
+def showcase(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], dtype: torch.dtype,
+             stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
+    """A few samples from one fixed test history, for the qualitative figures (Fig. 1, 4, 5).
+
+    The history is drawn with ``ev['seeds'][0]`` only, so every method evaluated on the same test
+    split gets the same one. With ``n = ev['figure_samples']`` (a method with a fixed K: its K),
+    ``A`` labels, horizon ``H``:
+
+    Returns:
+        ``history`` (t_his, D), ``history_action`` () its GT label, ``samples`` (A, n, H, D) futures
+        for every label, ``lengths`` (A, n) their stopped lengths; ``chain_labels`` (S,) a random
+        ``S = chain_steps`` label sequence, ``chain`` (S, n, H, D) each step's prediction and
+        ``chain_lengths`` (S, n) (chain ``i`` continues from its own stop, as in Table 4).
+    """
+    seed = int(ev["seeds"][0])
+    rng = np.random.default_rng([seed, 7])
+    gen = torch.Generator().manual_seed(seed + 7)
+    stop_gen = torch.Generator().manual_seed(seed + 8)
+    t_his, n_act, n = test.t_his, len(test.actions), model.fixed_k or int(ev["figure_samples"])
+    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
+    hist = draw_histories(test, 1, rng)
+    ai, seq = hist[int(rng.integers(len(hist)))]
+    x = torch.from_numpy(seq[:t_his]).to(dtype)[None]  # (1, t_his, D)
+    model.eval()
+    labels = torch.arange(n_act)
+    y = model.sample(x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
+    full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
+    lens = stop_lengths(_stops(full, labels.repeat_interleave(n), ds, stop_fn, stop_gen), t_his).view(n_act, n)
+    out = {"history": x[0].numpy(), "history_action": np.asarray(ai), "samples": y.numpy(), "lengths": lens.numpy()}
+    steps = int(ev["chain_steps"])
+    chain_labels = rng.integers(n_act, size=steps)
+    cur = x.expand(n, -1, -1)
+    ys, ls = [], []
+    for s in range(steps):
+        lab = torch.full((n,), int(chain_labels[s]))
+        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, ds, stop_fn, gen, stop_gen)
+        ys.append(yc)
+        ls.append(stop_lengths(stop, t_his))
+    d = x.shape[-1]
+    out.update(chain_labels=chain_labels,
+               chain=torch.stack(ys).numpy() if ys else np.zeros((0, n, horizon, d), np.float32),
+               chain_lengths=torch.stack(ls).numpy() if ls else np.zeros((0, n), np.int64))
     return out

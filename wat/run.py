@@ -12,19 +12,20 @@ import json
 import logging
 import subprocess
 import sys
-from pathlib import Path
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import hydra
+import numpy as np
 import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers
-from wat.data.build import load_split, make_sampler
-from wat.data.dataset import DataError
-from wat.evaluate import evaluate
+from wat.data.build import load_split, make_sampler, split_paths
+from wat.data.dataset import DataError, MotionDataset
+from wat.evaluate import evaluate, showcase
 from wat.perception import load_perception
 from wat.tracking import MLflowTracker, NullTracker, flatten, tracking_uri
 from wat.train import EpochCallback, NonFiniteLossError, Trainer
@@ -46,6 +47,39 @@ def run_dir_for(cfg: DictConfig, output_dir: str, chash: str) -> Path:
     """``<output_dir>/runs/<dataset>/<method>-<backbone>-<ablation>/seed<seed>-<config hash>``."""
     return (Path(output_dir) / "runs" / cfg.dataset.name / f"{cfg.method.name}-{cfg.backbone.name}-{cfg.ablation.name}"
             / f"seed{cfg.seed}-{chash}")
+
+
+SAMPLES = "eval_samples.npz"
+"""Artifact of every run: per-group evaluation values (``groups_*``) and showcase samples (``show_*``)."""
+
+
+def _cli_overrides() -> list[str]:
+    """The command line's Hydra overrides (empty outside ``@hydra.main``, e.g. under the compose API)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    if not HydraConfig.initialized():
+        return []
+    return list(HydraConfig.get().overrides.task)
+
+
+def dataset_statistics(train: MotionDataset, test: MotionDataset) -> dict[str, float]:
+    """Table-1 numbers of the run's data: length range (frames), sequences per split, transitions, actions."""
+    lengths = np.concatenate([*train.lengths().values(), *test.lengths().values()])
+    pairs = {(t.acts[0], t.acts[-1]) for t in train.transitions}
+    return {"data_len_min": float(lengths.min()), "data_len_max": float(lengths.max()), "data_train": float(len(train)),
+            "data_test": float(len(test)), "data_transitions": float(len(train.transitions)),
+            "data_transition_pairs": float(len(pairs)), "data_actions": float(len(train.actions))}
+
+
+def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.ndarray], test: MotionDataset) -> Path:
+    """Write the figure artifact atomically (float32, compressed); returns ``path``."""
+    arrays = {**{f"groups_{k}": v for k, v in groups.items()},
+              **{f"show_{k}": v.astype(np.float32) if v.dtype.kind == "f" else v for k, v in show.items()},
+              "actions": np.asarray(test.actions), "t_his": np.asarray(test.t_his)}
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez_compressed(tmp, **arrays)
+    tmp.replace(path)
+    return path
 
 
 def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
@@ -84,7 +118,10 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     if ev["fid_mode"] not in ("paper", "standard"):  # checked before any work is done
         raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
     ds = resolved["dataset"]
-    train_ds = load_split(ds, paths["data_dir"], "train", with_transitions=ds["sampler"]["gt_transi"])
+    tr_file = split_paths(ds, paths["data_dir"])["train"][1]
+    # transitions are loaded whenever the dataset has them (Table 1 counts them); only gt-transi trains on them
+    with_tr = bool(ds["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
+    train_ds = load_split(ds, paths["data_dir"], "train", with_transitions=with_tr)
     test_ds = load_split(ds, paths["data_dir"], "test", with_transitions=False)
     if train_ds.n_features != ds["n_features"]:
         raise DataError(f"{train_ds.path}: models {train_ds.n_features} dims but dataset.n_features is "
@@ -97,7 +134,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     trainer = Trainer(**resolved["trainer"])
     tags = {"dataset": ds["name"], "method": cfg.method.name, "backbone": cfg.backbone.name,
             "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
-            **{k: str(v) for k, v in (tags or {}).items()}}
+            "overrides": " ".join(_cli_overrides())[:5000], **{k: str(v) for k, v in (tags or {}).items()}}
     meta = {"config": resolved, "config_hash": chash, "git_sha": tags["git_sha"], "step": sampler.step,
             "horizon": sampler.horizon, "train_sequences": len(train_ds), "test_sequences": len(test_ds)}
     tr = resolved["tracking"]
@@ -118,10 +155,13 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
                           val_sampler=val_sampler, callbacks=callbacks)
         perception = load_perception(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=train_ds)
-        scores = {"params": float(n_params), **evaluate(model, test_ds, ev, ds, trainer.dtype, perception, stop_fn)}
+        scores, groups = evaluate(model, test_ds, ev, ds, trainer.dtype, perception, stop_fn)
+        scores = {"params": float(n_params), **scores, **dataset_statistics(train_ds, test_ds)}
         t.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
         t.log_artifact(rdir / "last.pt")
+        t.log_artifact(save_samples(rdir / SAMPLES, groups, showcase(model, test_ds, ev, ds, trainer.dtype, stop_fn),
+                                    test_ds))
         tmp = done.with_suffix(".tmp")
         tmp.write_text(json.dumps(metrics, indent=1))
         tmp.replace(done)  # marks the run finished (atomically)

@@ -7,4 +7,5 @@ batch_histories: 5
 dtw_backend: exact          # exact | fastdtw
 chain_steps: 5              # Table 4: 5-action recursions (0 disables)
 chain_histories_per_action: 4
-fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances
+fid_mode: paper
+figure_samples: 4           # samples per label from one fixed history, logged for the report figures             # paper: non-centred second moments (official) | standard: centred covariances

@@ -7,3 +7,4 @@ dtw_backend: exact
 chain_steps: 2
 chain_histories_per_action: 1
 fid_mode: paper
+figure_samples: 2
