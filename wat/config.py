@@ -5,9 +5,13 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
-from omegaconf import OmegaConf
+from omegaconf import DictConfig, OmegaConf
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+"""The Hydra config tree of ``python -m wat.run`` (next to the package, editable installs)."""
 
 # Config subtrees that do not change what a run computes (where it logs, how it prints).
 NON_SEMANTIC = ("tracking", "paths", "hydra")
@@ -18,6 +22,15 @@ def register_resolvers() -> None:
     """Register ``${wat_len:list}`` (idempotent). Called by the entry points and the tests."""
     if not OmegaConf.has_resolver("wat_len"):
         OmegaConf.register_new_resolver("wat_len", lambda x: len(x))
+
+
+def compose_config(overrides: Sequence[str]) -> DictConfig:
+    """The root config composed with ``overrides`` through Hydra's compose API (no run directory)."""
+    from hydra import compose, initialize_config_dir
+
+    register_resolvers()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
+        return compose("config", overrides=list(overrides))
 
 
 def config_hash(resolved: Mapping[str, Any]) -> str:

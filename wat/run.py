@@ -82,6 +82,26 @@ def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.n
     return path
 
 
+def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
+    """The config a run really uses: absolute paths, the explicit tracking URI, method switches applied.
+
+    Returns:
+        ``(cfg, resolved, config_hash)``: a modified copy of ``cfg``, its resolved plain form and its
+        hash (the run's identity: same hash, same run directory, same tag ``config_hash``).
+    """
+    register_resolvers()
+    paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
+    cfg = copy.deepcopy(cfg)
+    for k, v in paths.items():  # absolute, so the stored config still points at them from anywhere
+        OmegaConf.update(cfg, f"paths.{k}", v)
+    # one explicit store for everything in this run (a method that loads another run's checkpoint included)
+    OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
+    if not cfg.method.train_on_pseudo_transitions:
+        OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    return cfg, resolved, config_hash(resolved)
+
+
 def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
         parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> dict[str, float]:
     """Train and evaluate one configuration; return its final metrics.
@@ -97,17 +117,8 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
         killed_by: exception types that mark the MLflow run KILLED rather than FAILED (e.g. a pruned
             trial); the exception still propagates.
     """
-    register_resolvers()
-    paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
-    cfg = copy.deepcopy(cfg)
-    for k, v in paths.items():  # absolute, so the stored config still points at them from anywhere
-        OmegaConf.update(cfg, f"paths.{k}", v)
-    # one explicit store for everything in this run (a method that loads another run's checkpoint included)
-    OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
-    if not cfg.method.train_on_pseudo_transitions:
-        OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
-    resolved = OmegaConf.to_container(cfg, resolve=True)
-    chash = config_hash(resolved)
+    cfg, resolved, chash = prepare(cfg)
+    paths = resolved["paths"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
     done = rdir / "metrics.json"
     if done.exists():

@@ -1,0 +1,94 @@
+"""The exact ``python -m wat.run`` commands that would produce the runs a table lacks.
+
+A missing cell's selector names its (dataset, method, backbone, ablation); the rest of the command
+comes from the runs that do exist: the Hydra overrides they were launched with (tag ``overrides``,
+the most common one, identity keys removed) and the training seeds they cover. A group with only
+some of those seeds gets a command for the others. DLow's second stage names the MLflow run id of
+its first stage when one exists, else the two commands in order.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+
+import pandas as pd
+
+from reports.runs import GROUP
+from reports.tables import Table
+
+IDENTITY = (*GROUP, "seed", "method.model.stage1_run_id")
+"""Override keys that a missing run's own selector sets (removed from the borrowed overrides)."""
+
+
+def base_overrides(runs: pd.DataFrame) -> list[str]:
+    """The most common ``overrides`` tag of ``runs`` without the identity keys."""
+    if runs.empty or "tags.overrides" not in runs:
+        return []
+    common = Counter(runs["tags.overrides"].fillna("")).most_common(1)[0][0]
+    return [o for o in common.split() if o.split("=", 1)[0].lstrip("+~") not in IDENTITY]
+
+
+def _seeds(runs: pd.DataFrame) -> list[str]:
+    if runs.empty:
+        return ["0"]
+    return sorted({str(s) for s in runs["tags.seed"].dropna()}, key=lambda s: (len(s), s))
+
+
+def _command(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str], extra: Sequence[str] = ()) -> str:
+    parts = ["python -m wat.run"] + (["-m"] if len(seeds) > 1 else [])
+    parts += [f"{k}={sel[k]}" for k in GROUP if k in sel] + list(extra) + list(base)
+    parts.append(f"seed={','.join(seeds)}")
+    return " ".join(parts)
+
+
+def _stage1(runs: pd.DataFrame, dataset: str | None, seed: str) -> str | None:
+    if runs.empty:
+        return None
+    m = (runs["tags.method"] == "dlow_vae") & (runs["tags.seed"].astype("str") == seed)
+    if dataset is not None:
+        m &= runs["tags.dataset"] == dataset
+    hit = runs[m].sort_values("start_time")
+    return None if hit.empty else str(hit["run_id"].iloc[-1])
+
+
+def commands_for(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str], runs: pd.DataFrame) -> list[str]:
+    """Commands producing the runs of ``sel`` for ``seeds``."""
+    if sel.get("method") != "dlow":
+        return [_command(sel, seeds, base)]
+    out = []
+    for s in seeds:
+        rid = _stage1(runs, sel.get("dataset"), s)
+        if rid is None:
+            vae = {**sel, "method": "dlow_vae"}
+            out.append(_command(vae, [s], base))
+            rid = "<MLflow run id of the dlow_vae run above>"
+        out.append(_command(sel, [s], base, [f"method.model.stage1_run_id={rid}"]))
+    return out
+
+
+def missing_commands(tables: Sequence[Table], runs: pd.DataFrame) -> list[str]:
+    """One line per missing run group of ``tables`` (absent, or lacking some training seeds)."""
+    base, seeds = base_overrides(runs), _seeds(runs)
+    out: list[str] = []
+    seen: set[tuple[tuple[str, str], ...]] = set()
+    for t in tables:
+        if t.spec.get("kind", "stats") == "values":
+            continue
+        for i in range(len(t.rows)):
+            for j in range(len(t.cols)):
+                sel = {k: v for k, v in t.select[i][j].items() if k in GROUP}
+                key = tuple(sorted(sel.items()))
+                if key in seen:
+                    continue
+                seen.add(key)
+                have = set()
+                if not runs.empty:
+                    m = pd.Series(True, index=runs.index)
+                    for k, v in sel.items():
+                        m &= runs[f"tags.{k}"] == v
+                    have = {str(s) for s in runs.loc[m, "tags.seed"]}
+                lack = [s for s in seeds if s not in have]
+                if lack:
+                    out += commands_for(sel, lack, base, runs)
+    return out

@@ -1,0 +1,78 @@
+"""Reading runs back from MLflow: the one table every report starts from.
+
+``load_runs`` returns ``mlflow.search_runs``' DataFrame (columns ``run_id``, ``status``,
+``start_time``, ``artifact_uri``, ``tags.<k>``, ``params.<k>``, ``metrics.<k>``) restricted to
+finished training runs: multirun/study parent runs (no ``dataset`` tag) and, unless asked for,
+sweep trials (tag ``study``: their loss weights vary) are left out. ``one_per_seed`` keeps the
+newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import pandas as pd
+
+log = logging.getLogger("reports")
+
+GROUP = ["dataset", "method", "backbone", "ablation"]
+"""Tags that identify a table cell's group of runs (one per training seed)."""
+
+
+@contextmanager
+def _tracking_uri(uri: str) -> Iterator[None]:
+    """Point MLflow's fluent API at ``uri`` for the block, then restore the previous URI."""
+    import mlflow
+
+    before = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(uri)
+    try:
+        yield
+    finally:
+        mlflow.set_tracking_uri(before)
+
+
+def load_runs(uri: str, experiment: str, include_sweeps: bool = False) -> pd.DataFrame:
+    """Finished training runs of ``experiment`` in the store at ``uri`` (see the module docstring).
+
+    Raises:
+        LookupError: if the store has no experiment of that name.
+    """
+    import mlflow
+
+    with _tracking_uri(uri):
+        if mlflow.get_experiment_by_name(experiment) is None:
+            raise LookupError(f"{uri}: no MLflow experiment named {experiment!r}; pass --experiment or run "
+                              f"python -m wat.run first")
+        df = mlflow.search_runs(experiment_names=[experiment], filter_string="attributes.status = 'FINISHED'",
+                                output_format="pandas")
+    if df.empty:
+        return df
+    for tag in [*GROUP, "seed"]:
+        if f"tags.{tag}" not in df:
+            df[f"tags.{tag}"] = pd.Series(pd.NA, index=df.index, dtype="str")
+    keep = df[[f"tags.{t}" for t in GROUP]].notna().all(axis=1)
+    if not include_sweeps and "tags.study" in df:
+        keep &= df["tags.study"].isna()
+    return df[keep].reset_index(drop=True)
+
+
+def one_per_seed(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+    """Keep the newest run per (group, seed); returns the kept runs and one line per dropped run."""
+    if runs.empty:
+        return runs, []
+    keys = [f"tags.{t}" for t in [*GROUP, "seed"]]
+    ordered = runs.sort_values("start_time", ascending=False)
+    dup = ordered.duplicated(subset=keys, keep="first")
+    dropped = [f"run {r['run_id']} ({', '.join(str(r[k]) for k in keys)}): an older run of the same seed, ignored"
+               for _, r in ordered[dup].iterrows()]
+    return ordered[~dup].sort_values("start_time").reset_index(drop=True), dropped
+
+
+def download_artifact(uri: str, run_id: str, path: str, dst: str) -> str:
+    """Local copy of one artifact of a run (a path under ``dst``)."""
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient(uri).download_artifacts(run_id, path, dst)

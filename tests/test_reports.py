@@ -1,0 +1,332 @@
+"""Reports: statistics, every table on a fixture MLflow store the tests write, LaTeX, figures, CLI, smoke run."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from reports.aggregate import aggregate, describe_over
+from reports.build import build_all, main, write_outputs
+from reports.missing import missing_commands
+from reports.render import to_frame, to_latex, to_markdown
+from reports.runs import load_runs, one_per_seed
+from reports.tables import SpecError, build_table, load_specs
+
+GOLDEN = Path(__file__).with_name("golden") / "reports"
+EVAL_SEEDS = (1, 2)
+BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5}
+METRICS = [*BASE, *(f"step{s}_{m}" for s in range(1, 6) for m in ("acc", "fid_tr", "fid_te", "div_w", "div"))]
+# (dataset, method, backbone, ablation, training seeds); ACTOR is absent, one group lacks seed 1
+GROUPS = [
+    ("synthetic", "act2mot", "rnn", "both", (0, 1)),
+    ("synthetic", "dlow_vae", "rnn", "both", (0, 1)),
+    ("synthetic", "dlow", "rnn", "both", (0, 1)),
+    ("synthetic", "wat", "rnn", "both", (0, 1)),
+    ("synthetic", "wat", "transformer", "both", (0, 1)),
+    ("synthetic", "wat", "rnn", "no_padding", (0, 1)),
+    ("synthetic", "wat", "rnn", "no_weakly_sup", (0, 1)),
+    ("synthetic", "wat", "transformer", "no_padding", (0,)),
+    ("synthetic", "wat", "transformer", "no_weakly_sup", (0, 1)),
+    ("synthetic", "wat", "rnn", "gt_transi", (0, 1)),
+    ("synthetic", "wat", "rnn", "gt_transi_weakly_sup", (0, 1)),
+    ("synthetic", "wat", "transformer", "gt_transi", (0, 1)),
+    ("synthetic", "wat", "transformer", "gt_transi_weakly_sup", (0, 1)),
+    ("synthetic_grab", "wat", "rnn", "both", (0, 1)),
+    ("synthetic_grab", "act2mot", "rnn", "both", (0, 1)),
+]
+OVERRIDES = "trainer=debug eval=quick tracking.experiment=fixture"
+
+
+def value(metric: str, gi: int, seed: int, ev: int) -> float:
+    """Fixture value: ``BASE + 0.5 * group index + training seed + 0.2 on evaluation seed 2``."""
+    base = BASE[metric.split("_", 1)[1] if metric.startswith("step") else metric]
+    step = int(metric[4]) if metric.startswith("step") else 0
+    return base + 0.5 * gi + 1.0 * seed + 0.2 * (ev == 2) + 0.1 * step
+
+
+def _samples(rng: np.random.Generator, n_act: int = 2, n: int = 2, horizon: int = 12, d: int = 72) -> dict:
+    return {"groups_div": rng.random(8), "groups_div_w": rng.random(8), "groups_lengths": rng.integers(3, 12, (8, n)),
+            "groups_label": np.tile(np.arange(n_act), 4), "show_history": 0.1 * rng.standard_normal((4, d)),
+            "show_history_action": np.asarray(1), "show_samples": 0.1 * rng.standard_normal((n_act, n, horizon, d)),
+            "show_lengths": rng.integers(3, horizon, (n_act, n)), "show_chain_labels": np.array([0, 1, 0]),
+            "show_chain": 0.1 * rng.standard_normal((3, n, horizon, d)),
+            "show_chain_lengths": rng.integers(3, 12, (3, n)),
+            "actions": np.array(["walk", "wave"]), "t_his": np.asarray(4)}
+
+
+def write_store(tmp: Path, with_samples: bool = True) -> str:
+    """A tiny MLflow store with the fixture runs (plus a parent run and a sweep trial that must be ignored)."""
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    uri = "sqlite:///" + str(tmp / "mlflow.db")
+    client = MlflowClient(uri)
+    exp = client.create_experiment("fixture")
+    client.set_terminated(client.create_run(exp, tags={"kind": "multirun"}).info.run_id)
+    rng = np.random.default_rng(0)
+    for gi, (ds, method, backbone, ablation, seeds) in enumerate(GROUPS):
+        for seed in seeds:
+            tags = {"dataset": ds, "method": method, "backbone": backbone, "ablation": ablation, "seed": str(seed),
+                    "overrides": f"dataset={ds} method={method} seed={seed} {OVERRIDES}"}
+            rid = client.create_run(exp, tags=tags).info.run_id
+            ms = []
+            for m in METRICS:
+                per = [value(m, gi, seed, e) for e in EVAL_SEEDS]
+                ms += [Metric(m, float(np.mean(per)), 0, 0)] + [Metric(f"{m}_seed{e}", v, 0, 0)
+                                                               for e, v in zip(EVAL_SEEDS, per, strict=True)]
+            data = {"data_len_min": 40, "data_len_max": 120 if ds == "synthetic" else 250, "data_train": 144,
+                    "data_test": 48, "data_transitions": 24 if ds == "synthetic" else 0, "data_actions": 6}
+            ms += [Metric(k, float(v), 0, 0) for k, v in data.items()]
+            client.log_batch(rid, metrics=ms)
+            if with_samples and ds == "synthetic" and seed == 0:
+                folder = tmp / f"art-{rid}"
+                folder.mkdir()
+                np.savez_compressed(folder / "eval_samples.npz", **_samples(rng))
+                client.log_artifact(rid, str(folder / "eval_samples.npz"))
+            client.set_terminated(rid)
+    # an unfinished run and a sweep trial: never in a table
+    client.create_run(exp, tags={"dataset": "synthetic", "method": "actor", "backbone": "rnn", "ablation": "both",
+                                 "seed": "0"})
+    trial = client.create_run(exp, tags={"dataset": "synthetic", "method": "actor", "backbone": "rnn",
+                                         "ablation": "both", "seed": "0", "study": "lambdas"}).info.run_id
+    client.log_metric(trial, "acc", 99.0)
+    client.set_terminated(trial)
+    return uri
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, pd.DataFrame]:
+    tmp = tmp_path_factory.mktemp("store")
+    uri = write_store(tmp)
+    runs, dropped = one_per_seed(load_runs(uri, "fixture"))
+    assert dropped == []
+    return uri, runs
+
+
+@pytest.fixture(scope="module")
+def specs() -> dict:
+    return load_specs()
+
+
+# --- statistics -------------------------------------------------------------------------------------------------
+
+
+def _group(runs: pd.DataFrame, **sel: str) -> pd.DataFrame:
+    m = pd.Series(True, index=runs.index)
+    for k, v in sel.items():
+        m &= runs[f"tags.{k}"] == v
+    return runs[m]
+
+
+def test_aggregate_over_eval_train_and_both_by_hand(store: tuple[str, pd.DataFrame]) -> None:
+    _, runs = store
+    g = _group(runs, dataset="synthetic", method="wat", backbone="rnn", ablation="both")  # group index 3
+    b = 50.0 + 0.5 * 3
+    # eval: per evaluation seed the mean over training seeds 0, 1: b + 0.5 and b + 0.7
+    st = aggregate(g, "acc", "eval")
+    assert (st.mean, st.std, st.n) == pytest.approx((b + 0.6, 0.1, 2))
+    # train: per training seed the mean over evaluation seeds: b + 0.1 and b + 1.1
+    st = aggregate(g, "acc", "train")
+    assert (st.mean, st.std, st.n) == pytest.approx((b + 0.6, 0.5, 2))
+    # both: b + {0, 0.2, 1, 1.2}
+    st = aggregate(g, "acc", "both")
+    assert (st.mean, st.std, st.n) == pytest.approx((b + 0.6, np.std([0, 0.2, 1, 1.2]), 4))
+    assert aggregate(g, "acc", "train", ddof=1).std == pytest.approx(np.std([0.1, 1.1], ddof=1))
+    assert aggregate(g, "no_such_metric", "eval") is None
+    with pytest.raises(ValueError, match="over must be"):
+        aggregate(g, "acc", "seeds")
+
+
+def test_aggregate_refuses_runs_evaluated_on_different_seeds() -> None:
+    runs = pd.DataFrame({"metrics.acc": [1.0, 2.0], "metrics.acc_seed1": [1.0, np.nan],
+                         "metrics.acc_seed3": [np.nan, 2.0]})
+    with pytest.raises(ValueError, match="different seeds"):
+        aggregate(runs, "acc", "eval")
+    assert aggregate(runs, "acc", "train").mean == pytest.approx(1.5)
+
+
+def test_caption_names_what_the_spread_is_over() -> None:
+    assert describe_over("eval", (2, 2), (5, 5)) == (r"Mean $\pm$ std over 5 evaluation seeds (averaged over "
+                                                     "2 training seeds).")
+    assert "1-2 training seeds" in describe_over("train", (1, 2), (5, 5))
+
+
+def test_load_runs_keeps_finished_training_runs_only(store: tuple[str, pd.DataFrame]) -> None:
+    _, runs = store
+    assert len(runs) == sum(len(g[-1]) for g in GROUPS)
+    assert (runs["status"] == "FINISHED").all() and "actor" not in set(runs["tags.method"])
+    with pytest.raises(LookupError, match="no MLflow experiment named 'nope'"):
+        load_runs(store[0], "nope")
+
+
+def test_one_per_seed_keeps_the_newest_duplicate() -> None:
+    runs = pd.DataFrame({"run_id": ["a", "b", "c"], "start_time": pd.to_datetime([1, 3, 2]),
+                         **{f"tags.{k}": ["x", "x", "x"] for k in ("dataset", "method", "backbone", "ablation")},
+                         "tags.seed": ["0", "0", "1"]})
+    kept, dropped = one_per_seed(runs)
+    assert sorted(kept["run_id"]) == ["b", "c"] and len(dropped) == 1 and dropped[0].startswith("run a")
+
+
+# --- tables -----------------------------------------------------------------------------------------------------
+
+
+def _golden(name: str, text: str) -> None:
+    path = GOLDEN / name
+    if os.environ.get("WAT_UPDATE_GOLDEN"):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+    assert text == path.read_text(), f"{name} differs from {path} (WAT_UPDATE_GOLDEN=1 rewrites it)"
+
+
+@pytest.mark.parametrize("name", ["table1", "table2", "table3", "table4", "table5", "table6"])
+def test_every_table_matches_its_golden_markdown_and_latex(store: tuple[str, pd.DataFrame], specs: dict,
+                                                           name: str) -> None:
+    _, runs = store
+    (t,) = build_all(specs, runs, None, "eval", 0, [name])
+    _golden(f"{name}.md", to_markdown(t, specs, "eval"))
+    _golden(f"{name}.tex", to_latex(t, "eval"))
+
+
+def test_table2_cells_best_values_and_missing_runs(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    _, runs = store
+    t = build_table("table2", specs, runs, ["synthetic", "synthetic_grab"], "eval")
+    df = to_frame(t, specs)
+    cell = df[(df["Dataset"] == "Synthetic") & (df["Method"] == "Ours (RNN)") & (df["col_metrics"] == "Acc ↑")]
+    assert cell["text"].item() == "52.1 ± 0.1"  # 50 + 0.5 * 3 + 0.6, std 0.1
+    # higher Acc is better: the latest group of the block wins (Ours (Tran.), index 4); FID: the first (Act2Mot)
+    best = df[df["best"]]
+    syn = best[best["Dataset"] == "Synthetic"]
+    assert set(syn.loc[syn["col_metrics"] == "Acc ↑", "Method"]) == {"Ours (Tran.)"}
+    assert set(syn.loc[syn["col_metrics"] == "FID_te ↓", "Method"]) == {"Act2Mot"}
+    # GRAB-like block: only Act2Mot (index 14) and Ours (RNN) (13) exist; Act2Mot has the higher Acc
+    grab = best[best["Dataset"] == "GRAB-like"]
+    assert set(grab.loc[grab["col_metrics"] == "Acc ↑", "Method"]) == {"Act2Mot"}
+    missing = df[df["n"] == 0]
+    assert set(zip(missing["Dataset"], missing["Method"], strict=True)) == {
+        ("Synthetic", "ACTOR"), ("GRAB-like", "ACTOR"), ("GRAB-like", "DLow"), ("GRAB-like", "Ours (Tran.)")}
+    assert (missing["text"] == "—").all()
+    assert t.text_latex[2][0] == "---" and "missing run" in to_latex(t, "eval")
+
+
+def test_table6_lists_only_datasets_with_real_transitions(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    _, runs = store
+    (t,) = build_all(specs, runs, ["synthetic", "synthetic_grab"], "eval", 0, ["table6"])
+    assert {r[0].key for r in t.rows} == {"synthetic"}  # synthetic_grab has no transitions (its config)
+    assert [r[2].md for r in t.rows[:4]] == ["w/o both", "w/ gt-transi", "w/ weakly-sup", "w/ both"]
+
+
+def test_over_train_changes_cells_and_caption(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    _, runs = store
+    t = build_table("table2", specs, runs, ["synthetic"], "train")
+    assert t.text_md[3][0] == "52.1 ± 0.5" and "over 2 training seeds" in to_markdown(t, specs, "train")
+
+
+def test_missing_commands_reproduce_the_fixture_settings(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    _, runs = store
+    tables = build_all(specs, runs, ["synthetic", "synthetic_grab"], "eval", 0, None)
+    cmds = missing_commands(tables, runs)
+    assert ("python -m wat.run -m dataset=synthetic method=actor backbone=rnn ablation=both trainer=debug eval=quick "
+            "tracking.experiment=fixture seed=0,1") in cmds
+    # a group that lacks one training seed gets a command for that seed only
+    assert ("python -m wat.run dataset=synthetic method=wat backbone=transformer ablation=no_padding trainer=debug "
+            "eval=quick tracking.experiment=fixture seed=1") in cmds
+    # DLow on GRAB-like: no stage-1 run there, so both commands, in order, per seed
+    i = cmds.index("python -m wat.run dataset=synthetic_grab method=dlow_vae backbone=rnn ablation=both "
+                   "trainer=debug eval=quick tracking.experiment=fixture seed=0")
+    assert cmds[i + 1].endswith("method.model.stage1_run_id=<MLflow run id of the dlow_vae run above> trainer=debug "
+                                "eval=quick tracking.experiment=fixture seed=0")
+    assert not any("dataset=synthetic_grab" in c and "gt_transi" in c for c in cmds)
+
+
+def test_dlow_command_names_an_existing_stage1_run(specs: dict, store: tuple[str, pd.DataFrame]) -> None:
+    _, runs = store
+    no_dlow = runs[runs["tags.method"] != "dlow"]
+    cmds = missing_commands(build_all(specs, no_dlow, ["synthetic"], "eval", 0, ["table2"]), no_dlow)
+    stage1 = _group(runs, dataset="synthetic", method="dlow_vae", seed="1")["run_id"].item()
+    assert any(c.startswith("python -m wat.run dataset=synthetic method=dlow ") and
+               f"method.model.stage1_run_id={stage1}" in c and c.endswith("seed=1") for c in cmds)
+
+
+def test_bad_specs_fail_with_one_clear_error(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    _, runs = store
+    with pytest.raises(SpecError, match="unknown table 'table9'"):
+        build_table("table9", specs, runs, ["synthetic"])
+    bad = {**specs, "tables": {"t": {"rows": ["dataset"], "columns": ["metrics"], "metrics": ["accuracy"]}}}
+    with pytest.raises(SpecError, match="unknown entries \\['accuracy'\\]"):
+        build_table("t", bad, runs, ["synthetic"])
+    ambiguous = {**specs, "tables": {"t": {"rows": ["dataset"], "columns": ["metrics"], "filter": {"method": "wat"}}}}
+    with pytest.raises(SpecError, match="matches 2 groups"):
+        build_table("t", {**ambiguous, "tables": {"t": {**ambiguous["tables"]["t"], "filter":
+                                                         {"method": "wat", "ablation": "both"}}}}, runs, ["synthetic"])
+
+
+# --- LaTeX, figures, command line ---------------------------------------------------------------------------------
+
+
+def test_latex_document_compiles(store: tuple[str, pd.DataFrame], specs: dict, tmp_path: Path) -> None:
+    if shutil.which("pdflatex") is None:
+        if os.environ.get("WAT_REQUIRE_LATEX"):
+            pytest.fail("pdflatex not found but WAT_REQUIRE_LATEX is set (CI installs texlive-latex-recommended)")
+        pytest.skip("pdflatex not installed (apt install texlive-latex-recommended)")
+    _, runs = store
+    tables = build_all(specs, runs, None, "eval", 0, None)
+    write_outputs(tables, specs, "eval", tmp_path, missing_commands(tables, runs))
+    tex = (tmp_path / "table2.tex").read_text()
+    assert r"\toprule" in tex and r"\bottomrule" in tex and r"\textbf{" in tex and r"\cline" not in tex
+    res = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "tables.tex"], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout[-3000:]
+    assert (tmp_path / "tables.pdf").stat().st_size > 10_000
+
+
+def test_figures_come_from_the_logged_samples(store: tuple[str, pd.DataFrame], specs: dict, tmp_path: Path) -> None:
+    from reports.figures import draw_all, to_smpl
+
+    uri, runs = store
+    paths = draw_all(runs, uri, specs, tmp_path, ["synthetic"])
+    names = {p.name for p in paths}
+    for stem in ("trajectories_synthetic", "samples_synthetic", "labels_synthetic", "sequence_synthetic",
+                 "distributions_synthetic_rnn", "distributions_synthetic_transformer"):
+        assert {f"{stem}.png", f"{stem}.pdf"} <= names
+    assert all(p.stat().st_size > 1000 for p in paths)
+    assert to_smpl(np.ones((3, 165))).shape == (3, 72) and to_smpl(np.ones((3, 165)))[:, 66:].sum() == 0
+    assert to_smpl(np.ones((2, 60)))[:, :60].sum() == 120 and to_smpl(np.ones((2, 60)))[:, 60:].sum() == 0
+
+
+def test_build_cli_writes_everything_or_nothing(store: tuple[str, pd.DataFrame], tmp_path: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    uri, _ = store
+    out = tmp_path / "out"
+    assert main(["--tracking-uri", uri, "--experiment", "nope", "--out", str(out)]) == 1
+    assert "no MLflow experiment named 'nope'" in capsys.readouterr().err and not out.exists()
+    assert main(["--tracking-uri", uri, "--experiment", "fixture", "--out", str(out), "--no-figures",
+                 "--datasets", "synthetic,synthetic_grab"]) == 0
+    for n in range(1, 7):
+        assert {(out / f"table{n}.{ext}").exists() for ext in ("tex", "md", "csv")} == {True}
+    assert "method=actor" in (out / "missing.txt").read_text()
+    assert pd.read_csv(out / "table2.csv").shape[0] == 2 * 5 * 5  # datasets x methods x metrics, one row per cell
+    assert not list(out.glob(".build-*"))
+
+
+@pytest.mark.slow
+def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
+    env = {**os.environ, "WAT_OUTPUT_DIR": str(tmp_path / "out"), "WAT_DATA_DIR": str(tmp_path / "data")}
+    env.pop("MLFLOW_TRACKING_URI", None)
+    cmd = [sys.executable, "-m", "reports.reproduce", "--scale", "smoke", "--out", str(tmp_path / "rep")]
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    timings = pd.read_csv(tmp_path / "rep" / "timings.csv")
+    assert len(timings) == 14 and (timings["status"] == "finished").all()
+    t2 = (tmp_path / "rep" / "table2.md").read_text()
+    assert "—" not in t2 and "Ours (RNN)" in t2 and (tmp_path / "rep" / "missing.txt").read_text() == ""
+    assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()
+    again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "already finished" in again.stderr  # nothing retrained
+    assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 5
