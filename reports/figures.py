@@ -215,6 +215,12 @@ def draw_all(runs: pd.DataFrame, uri: str, specs: Mapping[str, Any], folder: Pat
             if not per_method:
                 log.info("figures: no run with samples on %s", d)
                 continue
+            ref = next(iter(per_method.values()))["show_history"]
+            for label in [k for k, a in per_method.items() if a["show_history"].shape != ref.shape
+                          or not np.allclose(a["show_history"], ref)]:
+                log.warning("figures: %s on %s was evaluated from another history (other eval seeds?); left out "
+                            "of the trajectory figure", label, d)
+                per_method.pop(label)
             out += trajectories(per_method, d, folder)
             main_label = next(iter(k for k in per_method if "RNN" in k), next(iter(per_method)))
             out += strips(per_method[main_label], d, main_label, folder)

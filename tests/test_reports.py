@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import shutil
 import subprocess
@@ -53,7 +54,7 @@ def value(metric: str, gi: int, seed: int, ev: int) -> float:
 
 def _samples(rng: np.random.Generator, n_act: int = 2, n: int = 2, horizon: int = 12, d: int = 72) -> dict:
     return {"groups_div": rng.random(8), "groups_div_w": rng.random(8), "groups_lengths": rng.integers(3, 12, (8, n)),
-            "groups_label": np.tile(np.arange(n_act), 4), "show_history": 0.1 * rng.standard_normal((4, d)),
+            "groups_label": np.tile(np.arange(n_act), 4), "show_history": np.linspace(0, 0.2, 4 * d).reshape(4, d),
             "show_history_action": np.asarray(1), "show_samples": 0.1 * rng.standard_normal((n_act, n, horizon, d)),
             "show_lengths": rng.integers(3, horizon, (n_act, n)), "show_chain_labels": np.array([0, 1, 0]),
             "show_chain": 0.1 * rng.standard_normal((3, n, horizon, d)),
@@ -286,11 +287,14 @@ def test_latex_document_compiles(store: tuple[str, pd.DataFrame], specs: dict, t
     assert (tmp_path / "tables.pdf").stat().st_size > 10_000
 
 
-def test_figures_come_from_the_logged_samples(store: tuple[str, pd.DataFrame], specs: dict, tmp_path: Path) -> None:
+def test_figures_come_from_the_logged_samples(store: tuple[str, pd.DataFrame], specs: dict, tmp_path: Path,
+                                              caplog: pytest.LogCaptureFixture) -> None:
     from reports.figures import draw_all, to_smpl
 
     uri, runs = store
-    paths = draw_all(runs, uri, specs, tmp_path, ["synthetic"])
+    with caplog.at_level(logging.WARNING, logger="reports"):
+        paths = draw_all(runs, uri, specs, tmp_path, ["synthetic"])
+    assert "another history" not in caplog.text  # every fixture method shares the showcase history
     names = {p.name for p in paths}
     for stem in ("trajectories_synthetic", "samples_synthetic", "labels_synthetic", "sequence_synthetic",
                  "distributions_synthetic_rnn", "distributions_synthetic_transformer"):
