@@ -10,12 +10,31 @@ from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
 CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
+        "dataset.classifier.steps_per_epoch=2"]
+"""Overrides of a seconds-long end-to-end run (two tiny epochs, the tiny protocol, a one-epoch classifier)."""
 
 
 def compose_cfg(overrides: list[str]) -> DictConfig:
     """Compose the root config with ``overrides`` through Hydra's compose API."""
     with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
         return compose("config", overrides=overrides)
+
+
+def mlflow_runs(db: Path, experiment: str = "wat") -> object:
+    """All runs of the sqlite store ``db`` as a DataFrame (client API: no global MLflow state between tests)."""
+    import pandas as pd
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient("sqlite:///" + str(db))
+    exp = client.get_experiment_by_name(experiment)
+    rows = []
+    for r in client.search_runs([exp.experiment_id]):
+        rows.append({"run_id": r.info.run_id, "status": r.info.status,
+                     **{f"tags.{k}": v for k, v in r.data.tags.items()},
+                     **{f"params.{k}": v for k, v in r.data.params.items()},
+                     **{f"metrics.{k}": v for k, v in r.data.metrics.items()}})
+    return pd.DataFrame(rows)
 
 
 def resolved(cfg: DictConfig, key: str) -> dict:

@@ -11,13 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import compose_cfg
+from conftest import FAST, compose_cfg, mlflow_runs
 
 from wat.run import run
 from wat.train import NonFiniteLossError
-
-FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
-        "dataset.classifier.steps_per_epoch=2"]
 
 
 def _cfg(tmp: Path, extra: list[str]) -> object:
@@ -25,19 +22,8 @@ def _cfg(tmp: Path, extra: list[str]) -> object:
 
 
 def _runs(tmp: Path) -> object:
-    """All runs of the test's store as a DataFrame (client API: no global MLflow state between tests)."""
-    import pandas as pd
-    from mlflow.tracking import MlflowClient
-
-    client = MlflowClient("sqlite:///" + str(tmp / "out" / "mlflow.db"))
-    exp = client.get_experiment_by_name("wat")
-    rows = []
-    for r in client.search_runs([exp.experiment_id]):
-        rows.append({"run_id": r.info.run_id, "status": r.info.status,
-                     **{f"tags.{k}": v for k, v in r.data.tags.items()},
-                     **{f"params.{k}": v for k, v in r.data.params.items()},
-                     **{f"metrics.{k}": v for k, v in r.data.metrics.items()}})
-    return pd.DataFrame(rows)
+    """All runs of the test's store as a DataFrame."""
+    return mlflow_runs(tmp / "out" / "mlflow.db")
 
 
 def test_run_tracks_and_skips_finished(tmp_path: Path) -> None:

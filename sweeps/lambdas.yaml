@@ -1,0 +1,33 @@
+# λ_rec and λ_smooth of WAT's loss (paper eq. 6) on log scales: maximise the action accuracy (Acc) of
+# the predicted futures. `python -m sweeps.run study=lambdas [--n-trials N] [--workers W] [overrides...]`;
+# the format of this file is described in docs/sweeps.md.
+description: "WAT loss weights λ_rec, λ_smooth (log scales); maximise Acc; median pruning on the validation reconstruction loss"
+overrides: [dataset=synthetic, method=wat, backbone=rnn]   # every trial; command-line overrides come after these
+space:
+  lambda_rec:
+    path: dataset.weights.${backbone.name}.rec      # ${...} is resolved against each trial's config
+    type: float
+    low: 1.0
+    high: 1000.0
+    log: true
+  lambda_smooth:
+    path: dataset.weights.${backbone.name}.smooth
+    type: float
+    low: 1.0
+    high: 1000.0
+    log: true
+objectives:
+  - {metric: acc, direction: maximize}               # any key of wat.run.run's metrics (acc, fid_te, div, ade, ...)
+# reported every trainer.val_every epochs for the pruner; the unweighted reconstruction term (val_loss is
+# weighted by the very λ searched here, so it does not compare across trials)
+intermediate: {metric: val_rec, direction: minimize}
+enqueue: [baseline]         # trial 0 = the config's own weights (the paper's), the reference point
+n_trials: 16
+workers: 1
+storage: null               # null: the journal file <paths.output_dir>/sweeps/<study>/journal.log
+sampler:
+  seed: 0
+  qmc_trials: 8             # trials 0..7: points of one scrambled Sobol sequence; TPE from trial 8
+  qmc: {qmc_type: sobol, scramble: true}
+  tpe: {n_startup_trials: 0}   # TPESampler arguments; its start-up is the QMC phase (Optuna 5: multivariate, constant liar)
+pruner: {type: median, n_startup_trials: 4, n_warmup_steps: 4, interval_steps: 1}
