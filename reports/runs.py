@@ -10,6 +10,7 @@ newest run of every (dataset, method, backbone, ablation, seed) and says which i
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
@@ -23,15 +24,24 @@ GROUP = ["dataset", "method", "backbone", "ablation"]
 
 @contextmanager
 def _tracking_uri(uri: str) -> Iterator[None]:
-    """Point MLflow's fluent API at ``uri`` for the block, then restore the previous URI."""
+    """Point MLflow's fluent API at ``uri`` for the block, then restore the previous state.
+
+    ``mlflow.set_tracking_uri`` also writes ``MLFLOW_TRACKING_URI`` into the environment, which
+    every later run of this process would follow: the variable is restored (or removed) too.
+    """
     import mlflow
 
+    env = os.environ.get("MLFLOW_TRACKING_URI")
     before = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(uri)
     try:
         yield
     finally:
         mlflow.set_tracking_uri(before)
+        if env is None:
+            os.environ.pop("MLFLOW_TRACKING_URI", None)
+        else:
+            os.environ["MLFLOW_TRACKING_URI"] = env
 
 
 def load_runs(uri: str, experiment: str, include_sweeps: bool = False) -> pd.DataFrame:

@@ -159,8 +159,12 @@ def test_caption_names_what_the_spread_is_over() -> None:
     assert "1-2 training seeds" in describe_over("train", (1, 2), (5, 5))
 
 
-def test_load_runs_keeps_finished_training_runs_only(store: tuple[str, pd.DataFrame]) -> None:
+def test_load_runs_keeps_finished_training_runs_only(store: tuple[str, pd.DataFrame],
+                                                    monkeypatch: pytest.MonkeyPatch) -> None:
     _, runs = store
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    load_runs(store[0], "fixture")
+    assert "MLFLOW_TRACKING_URI" not in os.environ  # reading a store leaves no global state behind
     assert len(runs) == sum(len(g[-1]) for g in GROUPS)
     assert (runs["status"] == "FINISHED").all() and "actor" not in set(runs["tags.method"])
     with pytest.raises(LookupError, match="no MLflow experiment named 'nope'"):
