@@ -6,19 +6,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hydra import compose, initialize_config_dir
 from omegaconf import DictConfig, OmegaConf
 
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+from wat.config import CONF_DIR as _CONF_DIR
+from wat.config import compose_config
+
+CONF_DIR = str(_CONF_DIR)
 FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
         "dataset.classifier.steps_per_epoch=2"]
 """Overrides of a seconds-long end-to-end run (two tiny epochs, the tiny protocol, a one-epoch classifier)."""
 
 
 def compose_cfg(overrides: list[str]) -> DictConfig:
-    """Compose the root config with ``overrides`` through Hydra's compose API."""
-    with initialize_config_dir(version_base="1.3", config_dir=CONF_DIR):
-        return compose("config", overrides=overrides)
+    """Compose the root config with ``overrides`` through Hydra's compose API (``wat.config.compose_config``)."""
+    return compose_config(overrides)
 
 
 def mlflow_runs(db: Path, experiment: str = "wat") -> object:
