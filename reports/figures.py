@@ -184,7 +184,7 @@ def distributions(samples: Mapping[str, dict[str, np.ndarray]], dataset: str, ba
     for ax, key, title in ((axes[0], "groups_div_w", "$Div_w$ per (history, label)"),
                            (axes[1], "groups_div", "$Div$ per (history, label)")):
         ax.violinplot([samples[k][key] for k in labels], showmedians=True)
-        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=20, fontsize=8)
+        ax.set_xticks(range(1, len(labels) + 1), labels, rotation=30, ha="right", fontsize=8)
         ax.set_title(title, fontsize=9)
     top = max(int(samples[k]["groups_lengths"].max()) for k in labels)
     bins = np.linspace(0, top + 1, 30)
