@@ -99,6 +99,10 @@ def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out:
         stage = Path(tmp)
         md_all, inputs = [], []
         for t in tables:
+            if not t.rows:
+                log.warning("%s: no dataset to show (%s); not written", t.name,
+                            "none has real transitions" if t.spec.get("only_datasets_with_transitions") else "no runs")
+                continue
             (stage / f"{t.name}.tex").write_text(to_latex(t, over))
             md = to_markdown(t, specs, over)
             (stage / f"{t.name}.md").write_text(md)
@@ -146,6 +150,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in dropped:
             log.warning("%s", line)
         datasets = args.datasets.split(",") if args.datasets else None
+        if runs.empty and not datasets:
+            raise LookupError(f"{uri}: experiment {experiment!r} has no finished runs; run python -m wat.run "
+                              f"(or python -m reports.reproduce), or pass --datasets to list what is missing")
         tables = build_all(specs, runs, datasets, args.over, args.ddof,
                            args.tables.split(",") if args.tables else None)
     except (SpecError, LookupError, ValueError) as exc:

@@ -71,6 +71,7 @@ def write_store(tmp: Path, with_samples: bool = True) -> str:
     client = MlflowClient(uri)
     exp = client.create_experiment("fixture")
     client.set_terminated(client.create_run(exp, tags={"kind": "multirun"}).info.run_id)
+    client.create_experiment("empty")
     rng = np.random.default_rng(0)
     for gi, (ds, method, backbone, ablation, seeds) in enumerate(GROUPS):
         for seed in seeds:
@@ -321,6 +322,12 @@ def test_build_cli_writes_everything_or_nothing(store: tuple[str, pd.DataFrame],
     assert "method=actor" in (out / "missing.txt").read_text()
     assert pd.read_csv(out / "table2.csv").shape[0] == 2 * 5 * 5  # datasets x methods x metrics, one row per cell
     assert not list(out.glob(".build-*"))
+    # an experiment without finished runs: one line, nothing written; a table without datasets is skipped
+    assert main(["--tracking-uri", uri, "--experiment", "empty", "--out", str(tmp_path / "e")]) == 1
+    assert "has no finished runs" in capsys.readouterr().err and not (tmp_path / "e").exists()
+    assert main(["--tracking-uri", uri, "--experiment", "fixture", "--out", str(tmp_path / "g"), "--no-figures",
+                 "--datasets", "synthetic_grab"]) == 0
+    assert (tmp_path / "g" / "table5.md").exists() and not (tmp_path / "g" / "table6.md").exists()
 
 
 @pytest.mark.slow
