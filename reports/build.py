@@ -103,7 +103,7 @@ def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out:
                 log.warning("%s: no dataset to show (%s); not written", t.name,
                             "none has real transitions" if t.spec.get("only_datasets_with_transitions") else "no runs")
                 continue
-            (stage / f"{t.name}.tex").write_text(to_latex(t, over))
+            (stage / f"{t.name}.tex").write_text(to_latex(t, over, specs))
             md = to_markdown(t, specs, over)
             (stage / f"{t.name}.md").write_text(md)
             to_frame(t, specs).to_csv(stage / f"{t.name}.csv", index=False)

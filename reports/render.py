@@ -40,8 +40,9 @@ def caption(t: Table, over: str, latex: bool) -> str:
     return text if latex else _plain(text)
 
 
-def to_latex(t: Table, over: str) -> str:
-    """A ``table`` environment: booktabs rules, row-axis labels in the first columns, best cells bold."""
+def to_latex(t: Table, over: str, specs: Mapping[str, Any] | None = None) -> str:
+    """A ``table`` environment: booktabs rules, row-axis labels in the first columns (their axis names
+    in the last header row, from ``specs``), best cells bold."""
     index = pd.MultiIndex.from_tuples([tuple(e.latex for e in r) for r in t.rows]) if len(t.row_axes) > 1 \
         else pd.Index([r[0].latex for r in t.rows])
     columns = pd.MultiIndex.from_tuples([tuple(e.latex for e in c) for c in t.cols]) if len(t.col_axes) > 1 \
@@ -55,7 +56,16 @@ def to_latex(t: Table, over: str) -> str:
                           caption=caption(t, over, latex=True), label=t.spec.get("label"), position="t",
                           position_float="centering", multirow_align="naive", multicol_align="c",
                           clines="skip-last;data" if len(t.row_axes) > 1 else None)
-    return _booktabs_rules(tex, len(t.row_axes) + len(t.cols))
+    tex = _booktabs_rules(tex, len(t.row_axes) + len(t.cols))
+    if specs is not None:  # "Dataset & Method & Acc ..." like the paper, instead of empty corner cells
+        head, sep, body = tex.partition("\n\\midrule\n")
+        lines = head.split("\n")
+        cells = lines[-1].split(" & ")
+        names = [axis_name(specs, a) for a in t.row_axes]
+        if all(not c.strip() for c in cells[: len(names)]):
+            lines[-1] = " & ".join([*names, *cells[len(names):]])
+        tex = "\n".join(lines) + sep + body
+    return tex
 
 
 def _booktabs_rules(tex: str, n_cols: int) -> str:

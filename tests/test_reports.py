@@ -197,7 +197,7 @@ def test_every_table_matches_its_golden_markdown_and_latex(store: tuple[str, pd.
     _, runs = store
     (t,) = build_all(specs, runs, None, "eval", 0, [name])
     _golden(f"{name}.md", to_markdown(t, specs, "eval"))
-    _golden(f"{name}.tex", to_latex(t, "eval"))
+    _golden(f"{name}.tex", to_latex(t, "eval", specs))
 
 
 def test_table2_cells_best_values_and_missing_runs(store: tuple[str, pd.DataFrame], specs: dict) -> None:
