@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from reports.runs import download_artifact
+from reports.runs import download_artifact, select_runs
 
 log = logging.getLogger("reports")
 
@@ -90,7 +90,15 @@ def _strip(ax: Any, segments: Sequence[tuple[np.ndarray, str]], per_segment: Seq
     ax.axis("off")
 
 
-def _load(uri: str, run: pd.Series, tmp: str) -> dict[str, np.ndarray] | None:
+def _load(uri: str, run: pd.Series, tmp: str, cache: dict[str, Any]) -> dict[str, np.ndarray] | None:
+    """The run's ``eval_samples.npz`` (downloaded once per run; None if it has none)."""
+    rid = str(run["run_id"])
+    if rid not in cache:
+        cache[rid] = _download(uri, run, tmp)
+    return cache[rid]
+
+
+def _download(uri: str, run: pd.Series, tmp: str) -> dict[str, np.ndarray] | None:
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     try:
         path = download_artifact(uri, str(run["run_id"]), ARTIFACT, tmp + "/" + str(run["run_id"]))
@@ -102,10 +110,8 @@ def _load(uri: str, run: pd.Series, tmp: str) -> dict[str, np.ndarray] | None:
 
 
 def _pick(runs: pd.DataFrame, sel: Mapping[str, str]) -> pd.Series | None:
-    m = pd.Series(True, index=runs.index)
-    for k, v in sel.items():
-        m &= runs[f"tags.{k}"].astype("str") == v
-    hit = runs[m]
+    """The lowest-seed run matching ``sel`` (None if none)."""
+    hit = select_runs(runs, sel)
     if hit.empty:
         return None
     return hit.assign(_seed=pd.to_numeric(hit["tags.seed"], errors="coerce")).sort_values("_seed").iloc[0]
@@ -204,12 +210,13 @@ def draw_all(runs: pd.DataFrame, uri: str, specs: Mapping[str, Any], folder: Pat
     names = list(datasets) if datasets else sorted(runs["tags.dataset"].unique())
     ablations = {**specs.get("ablations5", {}), **specs.get("ablations6", {})}
     out: list[Path] = []
+    cache: dict[str, Any] = {}  # run id -> artifact: a run serves several figures
     with tempfile.TemporaryDirectory() as tmp:
         for d in names:
             per_method = {}
             for entry in specs.get("methods", {}).values():
                 run = _pick(runs, {"dataset": d, "ablation": "both", **entry["select"]})
-                art = None if run is None else _load(uri, run, tmp)
+                art = None if run is None else _load(uri, run, tmp, cache)
                 if art is not None:
                     per_method[entry.get("md", entry.get("latex"))] = art
             if not per_method:
@@ -228,7 +235,7 @@ def draw_all(runs: pd.DataFrame, uri: str, specs: Mapping[str, Any], folder: Pat
                 per_abl = {}
                 for ab in ablations.values():
                     run = _pick(runs, {"dataset": d, "method": "wat", **entry["select"], **ab["select"]})
-                    art = None if run is None else _load(uri, run, tmp)
+                    art = None if run is None else _load(uri, run, tmp, cache)
                     if art is not None:
                         per_abl.setdefault(ab["select"]["ablation"], art)
                 if len(per_abl) > 1:

@@ -14,8 +14,8 @@ from collections.abc import Mapping, Sequence
 
 import pandas as pd
 
-from reports.runs import GROUP
-from reports.tables import Table
+from reports.runs import GROUP, select_runs
+from reports.tables import Table, table_groups
 
 IDENTITY = (*GROUP, "seed", "method.model.stage1_run_id")
 """Override keys that a missing run's own selector sets (removed from the borrowed overrides)."""
@@ -43,12 +43,11 @@ def _command(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str], 
 
 
 def _stage1(runs: pd.DataFrame, dataset: str | None, seed: str) -> str | None:
-    if runs.empty:
+    sel = {"method": "dlow_vae", "seed": seed, **({} if dataset is None else {"dataset": dataset})}
+    hit = select_runs(runs, sel)
+    if hit.empty:
         return None
-    m = (runs["tags.method"] == "dlow_vae") & (runs["tags.seed"].astype("str") == seed)
-    if dataset is not None:
-        m &= runs["tags.dataset"] == dataset
-    hit = runs[m].sort_values("start_time")
+    hit = hit.sort_values("start_time")
     return None if hit.empty else str(hit["run_id"].iloc[-1])
 
 
@@ -71,24 +70,9 @@ def missing_commands(tables: Sequence[Table], runs: pd.DataFrame) -> list[str]:
     """One line per missing run group of ``tables`` (absent, or lacking some training seeds)."""
     base, seeds = base_overrides(runs), _seeds(runs)
     out: list[str] = []
-    seen: set[tuple[tuple[str, str], ...]] = set()
-    for t in tables:
-        if t.spec.get("kind", "stats") == "values":
-            continue
-        for i in range(len(t.rows)):
-            for j in range(len(t.cols)):
-                sel = {k: v for k, v in t.select[i][j].items() if k in GROUP}
-                key = tuple(sorted(sel.items()))
-                if key in seen:
-                    continue
-                seen.add(key)
-                have = set()
-                if not runs.empty:
-                    m = pd.Series(True, index=runs.index)
-                    for k, v in sel.items():
-                        m &= runs[f"tags.{k}"] == v
-                    have = {str(s) for s in runs.loc[m, "tags.seed"]}
-                lack = [s for s in seeds if s not in have]
-                if lack:
-                    out += commands_for(sel, lack, base, runs)
+    for sel in table_groups(tables):
+        have = {str(s) for s in select_runs(runs, sel)["tags.seed"]} if not runs.empty else set()
+        lack = [s for s in seeds if s not in have]
+        if lack:
+            out += commands_for(sel, lack, base, runs)
     return out

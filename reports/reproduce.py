@@ -26,8 +26,8 @@ import yaml
 from reports.aggregate import OVER
 from reports.build import build_all, write_outputs
 from reports.missing import missing_commands
-from reports.runs import GROUP, load_runs, one_per_seed
-from reports.tables import SpecError, load_specs
+from reports.runs import load_runs, one_per_seed
+from reports.tables import SpecError, load_specs, table_groups
 
 log = logging.getLogger("reports")
 
@@ -63,16 +63,7 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
     if scale not in plan["scales"]:
         raise SpecError(f"unknown scale {scale!r}; reports/reproduce.yaml defines {list(plan['scales'])}")
     sc = plan["scales"][scale]
-    tables = build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, plan["tables"])
-    groups: list[dict[str, str]] = []
-    for t in tables:
-        if t.spec.get("kind", "stats") == "values":
-            continue
-        for row in t.select:
-            for sel in row:
-                g = {k: sel[k] for k in GROUP if k in sel}
-                if g not in groups:
-                    groups.append(g)
+    groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, plan["tables"]))
     jobs: list[Job] = []
     for seed in sc["seeds"]:
         made: dict[tuple[tuple[str, str], ...], Job] = {}

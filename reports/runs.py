@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 
 import pandas as pd
@@ -67,6 +67,17 @@ def load_runs(uri: str, experiment: str, include_sweeps: bool = False) -> pd.Dat
     if not include_sweeps and "tags.study" in df:
         keep &= df["tags.study"].isna()
     return df[keep].reset_index(drop=True)
+
+
+def select_runs(runs: pd.DataFrame, sel: Mapping[str, str]) -> pd.DataFrame:
+    """The rows of ``runs`` whose tags equal every ``key: value`` of ``sel`` (a missing tag matches nothing)."""
+    if runs.empty:
+        return runs
+    mask = pd.Series(True, index=runs.index)
+    for k, v in sel.items():
+        col = f"tags.{k}"
+        mask &= runs[col].astype("str") == str(v) if col in runs else False
+    return runs[mask]
 
 
 def one_per_seed(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:

@@ -19,7 +19,8 @@ import pandas as pd
 import yaml
 
 from reports.aggregate import Stat, aggregate, seed_columns
-from reports.runs import GROUP
+from reports.runs import GROUP, select_runs
+from wat.metrics.stats import format_mean_std
 
 log = logging.getLogger("reports")
 
@@ -132,22 +133,15 @@ def _merge(filt: Mapping[str, str], entries: Sequence[Entry], where: str) -> tup
     return sel, carrier
 
 
-def _matching(runs: pd.DataFrame, sel: Mapping[str, str]) -> pd.DataFrame:
-    if runs.empty:
-        return runs
-    mask = pd.Series(True, index=runs.index)
-    for k, v in sel.items():
-        col = f"tags.{k}"
-        mask &= runs[col].astype("str") == v if col in runs else False
-    return runs[mask]
-
-
 def _fmt(stat: Stat | None, decimals: int, latex: bool) -> str:
+    """A cell: ``wat.metrics.stats.format_mean_std`` (Markdown: with a plain ``±``); a dash when missing."""
     if stat is None:
         return "---" if latex else "—"
-    pm = r" $\pm$ " if latex else " ± "
-    std = "n/a" if stat.std != stat.std else f"{stat.std:.{decimals}f}"
-    return f"{stat.mean:.{decimals}f}{pm}{std}"
+    if stat.std != stat.std:  # too few values for the std at this ddof
+        text = f"{stat.mean:.{decimals}f} $\\pm$ n/a"
+    else:
+        text = format_mean_std(stat.mean, stat.std, decimals)
+    return text if latex else text.replace(r" $\pm$ ", " ± ")
 
 
 def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, datasets: Sequence[str],
@@ -177,7 +171,7 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
             sel, carrier = _merge(filt, (*r, *c), where)
             if carrier is None:
                 raise SpecError(f"{where}: no axis sets a metric")
-            group = _matching(runs, sel)
+            group = select_runs(runs, sel)
             srow.append(sel)
             if kind == "values":
                 text = _value_cell(group, carrier, where)
@@ -213,6 +207,20 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
     out.n_eval = (min(n_ev), max(n_ev)) if n_ev else (0, 0)
     out.best = _best(out, t.get("best_within", None) if kind != "values" else None)
     return out
+
+
+def table_groups(tables: Sequence[Table]) -> list[dict[str, str]]:
+    """The distinct (dataset, method, backbone, ablation) selectors of the tables' statistics cells, in order."""
+    groups: list[dict[str, str]] = []
+    for t in tables:
+        if t.spec.get("kind", "stats") == "values":
+            continue
+        for row in t.select:
+            for sel in row:
+                g = {k: sel[k] for k in GROUP if k in sel}
+                if g not in groups:
+                    groups.append(g)
+    return groups
 
 
 def _value_cell(group: pd.DataFrame, carrier: Entry, where: str) -> str:
