@@ -13,7 +13,7 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from sweeps.spec import BASELINE, Spec, SweepError, format_value, resolve_path
-from wat.config import CONF_DIR, register_resolvers
+from wat.config import compose_config
 
 _MISSING = object()
 
@@ -33,15 +33,11 @@ def compose(overrides: Sequence[str]) -> tuple[DictConfig, dict[str, str]]:
     Raises:
         SweepError: on a bad override (unknown key or option, bad syntax), as one line.
     """
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
     from hydra.errors import HydraException
     from omegaconf.errors import OmegaConfBaseException
 
-    register_resolvers()
     try:
-        with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-            cfg = hydra_compose("config", overrides=list(overrides), return_hydra_config=True)
+        cfg = compose_config(overrides, return_hydra_config=True)
     except (HydraException, OmegaConfBaseException) as exc:
         raise SweepError(f"bad override: {one_line(exc)}") from None
     choices = {k: str(v) for k, v in OmegaConf.to_container(cfg.hydra.runtime.choices).items() if v is not None}

@@ -24,13 +24,16 @@ def register_resolvers() -> None:
         OmegaConf.register_new_resolver("wat_len", lambda x: len(x))
 
 
-def compose_config(overrides: Sequence[str]) -> DictConfig:
-    """The root config composed with ``overrides`` through Hydra's compose API (no run directory)."""
+def compose_config(overrides: Sequence[str], return_hydra_config: bool = False) -> DictConfig:
+    """The root config composed with ``overrides`` through Hydra's compose API (no run directory).
+
+    ``return_hydra_config`` keeps the ``hydra`` node (e.g. ``hydra.runtime.choices``, the group options).
+    """
     from hydra import compose, initialize_config_dir
 
     register_resolvers()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        return compose("config", overrides=list(overrides))
+        return compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
 
 
 def config_hash(resolved: Mapping[str, Any]) -> str:
