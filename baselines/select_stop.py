@@ -25,7 +25,7 @@ from omegaconf import OmegaConf
 
 from baselines.act2mot import build_stop_strategy
 from wat.config import register_resolvers
-from wat.data.build import load_split
+from wat.data.loading import load_split
 from wat.evaluate import draw_histories, gt_futures
 from wat.metrics import ade_dtw, stop_lengths
 

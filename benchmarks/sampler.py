@@ -20,7 +20,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from wat.config import register_resolvers
-from wat.data.build import load_split, make_sampler
+from wat.data.loading import load_split, make_sampler
 
 CONF = str(Path(__file__).resolve().parents[1] / "conf")
 

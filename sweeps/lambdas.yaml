@@ -1,5 +1,5 @@
 # λ_rec and λ_smooth of WAT's loss (paper eq. 6) on log scales: maximise the action accuracy (Acc) of
-# the predicted futures. `python -m sweeps.run study=lambdas [--n-trials N] [--workers W] [overrides...]`;
+# the predicted futures. `python -m sweeps study=lambdas [--n-trials N] [--workers W] [overrides...]`;
 # the format of this file is described in docs/sweeps.md.
 description: "WAT loss weights λ_rec, λ_smooth (log scales); maximise Acc; median pruning on the validation reconstruction loss"
 overrides: [dataset=synthetic, method=wat, backbone=rnn]   # every trial; command-line overrides come after these

@@ -37,9 +37,9 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from sweeps.compose import compose, trial_overrides
-from sweeps.sampling import make_sampler
+from sweeps.mlflow_runs import client_for, record_trial
+from sweeps.optuna_sampler import make_optuna_sampler
 from sweeps.spec import Spec, SweepError, make_pruner
-from sweeps.tracking import client_for, record_trial
 
 log = logging.getLogger("sweeps")
 
@@ -367,7 +367,7 @@ def work(ctx: Context) -> int:
     """Claim and run trials until none is WAITING; returns how many this process ran."""
     storage = open_storage(ctx.storage)
     space = {p.name: p.distribution for p in ctx.spec.space}
-    study = optuna.load_study(study_name=ctx.study, storage=storage, sampler=make_sampler(ctx.spec.sampler, space),
+    study = optuna.load_study(study_name=ctx.study, storage=storage, sampler=make_optuna_sampler(ctx.spec.sampler, space),
                               pruner=make_pruner(ctx.spec.pruner, ctx.spec.multi_objective))
     client = client_for(ctx.mlflow_uri) if ctx.mlflow_uri else None
     done = 0

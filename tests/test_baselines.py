@@ -33,7 +33,7 @@ from baselines.act2mot import (
 )
 from baselines.dlow import DLow, best_of_k_error, diversity_kernel
 from wat.config import register_resolvers
-from wat.data.build import load_split, make_sampler
+from wat.data.loading import load_split, make_sampler
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
 

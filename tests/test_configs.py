@@ -33,7 +33,7 @@ def test_dataset_backbone_instantiate(dataset: str, backbone: str) -> None:
     assert isinstance(model, Predictor)
     Trainer(**resolved["trainer"])
     if ds["synthetic"] is not None:
-        from wat.data.build import synthetic_spec
+        from wat.data.loading import synthetic_spec
 
         assert isinstance(synthetic_spec(ds), SyntheticSpec)
     else:

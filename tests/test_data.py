@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from conftest import compose_cfg, ramp, resolved, write_official
 
-from wat.data.build import load_split, make_sampler, split_paths
 from wat.data.candidates import build_candidates, opening_window
 from wat.data.dataset import DataError, MotionDataset
+from wat.data.loading import load_split, make_sampler, split_paths
 from wat.data.skeleton import BABEL_INDEX_USED
-from wat.data.transitions import TransitionSampler, estimate_step, future_row, nearest_frame, transition_length
+from wat.data.training_sampler import TrainingSampler, estimate_step, future_row, nearest_frame, transition_length
 
 
 def _ds(path: Path, **kw) -> MotionDataset:
@@ -22,13 +22,13 @@ def _ds(path: Path, **kw) -> MotionDataset:
     return MotionDataset(**args)
 
 
-def _sampler(ds: MotionDataset, **kw) -> TransitionSampler:
+def _sampler(ds: MotionDataset, **kw) -> TrainingSampler:
     args = dict(padding=3, weakly_sup=True, gt_transi=False, gt_transi_prob=0.3, pairs_per_history="one",
                 retry_other_actions=False, action_with_replacement=True, candidate_top_k=None, candidate_draws=10,
                 draw_with_replacement=True, length_check="sequence", step=0.5, step_quantile=0.9, max_t0=5,
                 window_fraction=0.1, window_min=3, random_start=False, max_len=20)
     args.update(kw)
-    return TransitionSampler(ds, **args)
+    return TrainingSampler(ds, **args)
 
 
 # -- pure pieces ---------------------------------------------------------------------------------------
@@ -335,7 +335,7 @@ def test_synthetic_properties_for_the_paper(synthetic_splits: tuple) -> None:
 
 
 def test_build_candidates_cli_round_trip(tmp_path: Path) -> None:
-    from wat.data.build_candidates import main
+    from wat.data.candidates import main
 
     data = {"a": [ramp(12, 4, 0, 0.1), ramp(12, 4, 0.5, 0.1)], "b": [ramp(12, 4, 1, 0.1)]}
     np.savez(tmp_path / "in.npz", data=np.array(data, dtype=object))

@@ -59,7 +59,7 @@ EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "e
 
 
 def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> None:
-    m, groups = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, perception=None)
+    m, groups = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=None)
     # 4 histories x 2 labels groups, K = 3 lengths each; the group means are the metrics
     assert groups["label"].tolist() == [0, 1] * 4 and groups["lengths"].shape == (8, 3)
     assert (groups["lengths"] == 12).all() and groups["div"].mean() == pytest.approx(m["div"])
@@ -83,14 +83,14 @@ def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> N
 
 def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:
     p = Scripted(move=12)
-    evaluate_seed(p, test_split, EV, DS, 0, torch.float64, perception=None)
+    evaluate_seed(p, test_split, EV, DS, 0, torch.float64, classifier=None)
     labels = torch.cat([a for _, a in p.calls])
     assert labels.tolist() == [0, 1] * 4  # 4 histories (2 per action) x 2 labels, history-major
 
 
 def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) -> None:
     p = Scripted(move=12)
-    out = evaluate_chains(p, test_split, EV, DS, 0, torch.float64, perception=None)
+    out = evaluate_chains(p, test_split, EV, DS, 0, torch.float64, classifier=None)
     assert {f"step{s}_{m}" for s in (1, 2, 3) for m in ("div", "div_w", "pred_len")} <= set(out)
     (h1, _), (h2, _), (h3, _) = p.calls
     assert h1.shape == h2.shape == (2 * 3, 5, 2)  # B*K chains, t_his frames
@@ -106,7 +106,7 @@ def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) ->
 
 
 def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
-    out, groups = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, perception=None)
+    out, groups = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, classifier=None)
     for m in ("div", "ade", "step3_div"):
         vals = [out[f"{m}_seed1"], out[f"{m}_seed2"]]
         assert out[m] == pytest.approx(np.mean(vals)) and out[f"{m}_std"] == pytest.approx(np.std(vals))

@@ -21,12 +21,12 @@ from optuna.distributions import CategoricalDistribution, FloatDistribution, Int
 from optuna.trial import TrialState
 
 from sweeps.compose import trial_overrides
+from sweeps.coordinator import main
 from sweeps.export import compromise, overlay
-from sweeps.run import main
-from sweeps.sampling import from_unit, make_sampler
+from sweeps.mlflow_runs import STATUS
+from sweeps.optuna_sampler import from_unit, make_optuna_sampler
 from sweeps.spec import SPEC_DIR, SweepError, load_spec, parse_spec
 from sweeps.study import open_storage
-from sweeps.tracking import STATUS
 from wat.config import config_hash, register_resolvers
 
 register_resolvers()
@@ -74,12 +74,12 @@ def test_bad_spec_fields_are_named(edit: object, message: str) -> None:
 def test_qmc_phase_is_deterministic_per_trial_number() -> None:
     spec = load_spec("lambdas")
     space = {p.name: p.distribution for p in spec.space}
-    a, b = make_sampler(spec.sampler, space), make_sampler(spec.sampler, space)
+    a, b = make_optuna_sampler(spec.sampler, space), make_optuna_sampler(spec.sampler, space)
     pts = [a.qmc_params(i) for i in range(8)]
     assert pts == [b.qmc_params(i) for i in reversed(range(8))][::-1]  # order of requests does not matter
     assert len({p["lambda_rec"] for p in pts}) == 8
     assert all(1.0 <= p[k] <= 1000.0 for p in pts for k in p)
-    other = make_sampler({**spec.sampler, "seed": 1}, space)
+    other = make_optuna_sampler({**spec.sampler, "seed": 1}, space)
     assert other.qmc_params(0) != pts[0]
 
 
@@ -162,8 +162,8 @@ def write_spec(tmp: Path, raw: dict) -> str:
 
 
 def cli(env: dict, args: list[str], **kw: object) -> subprocess.Popen:
-    """``python -m sweeps.run`` in a subprocess (the way a user runs it: spawn workers need a real main)."""
-    return subprocess.Popen([sys.executable, "-m", "sweeps.run", f"--study-name={env['name']}", *args, *FAST,
+    """``python -m sweeps`` in a subprocess (the way a user runs it: spawn workers need a real main)."""
+    return subprocess.Popen([sys.executable, "-m", "sweeps", f"--study-name={env['name']}", *args, *FAST,
                              *env["paths"]], cwd=env["tmp"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, **kw)
 

@@ -11,7 +11,7 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
 * ``div_w`` (eq. 11): pairwise exact-DTW distance of the stopped samples, cost / path length;
 * ``ade`` / ``ade_w`` (eq. 12): over the samples drawn with the GT label, the best per-frame error
   against the GT future (first ``T`` frames), and the best DTW error of the stopped samples;
-* ``acc`` (×100): share of samples the perception classifier (``wat.perception``) assigns to their
+* ``acc`` (×100): share of samples the evaluation classifier (``wat.eval_classifier``) assigns to their
   conditioning label, reading ``[X; Ŷ]`` at the stop frame; ``fid_tr`` / ``fid_te`` (eq. 9): Fréchet
   distance of the pooled generated features to the GT train / test statistics ("paper" mode: the
   official non-centred second moment on both sides; "standard": centred covariances);
@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from wat.data.dataset import MotionDataset
+from wat.eval_classifier import EvalClassifier
 from wat.metrics import (
     ade,
     ade_dtw,
@@ -51,7 +52,6 @@ from wat.metrics import (
 )
 from wat.models.classifier import classify
 from wat.models.predictor import Predictor
-from wat.perception import Perception
 
 StopFn = Callable[[torch.Tensor, torch.Tensor, torch.Generator], torch.Tensor]
 """A method's own stop strategy: ``(motion (N, T, D), action (N,), generator) -> stop frame (N,)``."""
@@ -88,7 +88,7 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
 
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                  dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+                  dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
                   ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """All metrics for one evaluation seed (see the module docstring).
 
@@ -122,8 +122,8 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
         acc["div"] += diversity(y[:, :, :div_frames]).tolist()
         acc["div_w"] += diversity_dtw(y, lens, backend=str(ev["dtw_backend"])).tolist()
-        if perception is not None:
-            f, ok = _perceive(perception, full.flatten(0, 1), stop, labels.repeat_interleave(k))
+        if classifier is not None:
+            f, ok = _perceive(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
         group_lens.append(lens)
@@ -135,14 +135,14 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
         acc["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
         acc["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
     out = {m: float(np.mean(v)) for m, v in acc.items()}
-    if perception is not None:
-        out.update(_distribution_scores(perception, torch.cat(feats), torch.cat(hits)))
+    if classifier is not None:
+        out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
     groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).numpy(),
               **{m: np.asarray(acc[m]) for m in ("div", "div_w", "ade", "ade_w")}}
     return out, groups
 
 
-def _perceive(p: Perception, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
+def _perceive(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
               ) -> tuple[torch.Tensor, torch.Tensor]:
     """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames."""
     dt = next(p.model.parameters()).dtype
@@ -150,7 +150,7 @@ def _perceive(p: Perception, motion: torch.Tensor, stop: torch.Tensor, label: to
     return f, logits.argmax(1) == label
 
 
-def _distribution_scores(p: Perception, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
+def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
     mu, sigma = feature_statistics(feats, centered=p.centered)
     return {"acc": 100.0 * float(hits.float().mean()),
             "fid_tr": frechet_distance(mu, sigma, *p.gt["train"]),
@@ -179,7 +179,7 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
 
 @torch.no_grad()
 def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                    dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+                    dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
                     ) -> dict[str, float]:
     """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
     rng = np.random.default_rng([seed, 4])
@@ -203,16 +203,16 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
                "div_w": float(diversity_dtw(yk, lens, backend=str(ev["dtw_backend"])).mean()),
                "pred_len": float(lens.float().mean())}
-        if perception is not None:
-            f, ok = _perceive(perception, full, stop, lab)
-            res.update(_distribution_scores(perception, f, ok))
+        if classifier is not None:
+            f, ok = _perceive(classifier, full, stop, lab)
+            res.update(_distribution_scores(classifier, f, ok))
         out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
         cur = cur_next
     return out
 
 
 def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any],
-             dtype: torch.dtype, perception: Perception | None, stop_fn: StopFn | None = None
+             dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
              ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``).
 
@@ -224,10 +224,10 @@ def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: M
     """
     per_seed, groups = {}, []
     for s in ev["seeds"]:
-        per_seed[s], g = evaluate_seed(model, test, ev, ds, int(s), dtype, perception, stop_fn)
+        per_seed[s], g = evaluate_seed(model, test, ev, ds, int(s), dtype, classifier, stop_fn)
         groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
         if int(ev["chain_steps"]) > 0:
-            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, perception, stop_fn))
+            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, classifier, stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
         mean, std = mean_std([v[m] for v in per_seed.values()])

@@ -23,10 +23,10 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers
-from wat.data.build import load_split, make_sampler, split_paths
 from wat.data.dataset import DataError, MotionDataset
+from wat.data.loading import load_split, make_sampler, split_paths
+from wat.eval_classifier import load_eval_classifier
 from wat.evaluate import evaluate, showcase
-from wat.perception import load_perception
 from wat.tracking import MLflowTracker, NullTracker, flatten, tracking_uri
 from wat.train import EpochCallback, NonFiniteLossError, Trainer
 
@@ -164,9 +164,9 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
         t.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         fit = trainer.fit(model, sampler, seed=int(cfg.seed), run_dir=rdir, tracker=t, meta=meta,
                           val_sampler=val_sampler, callbacks=callbacks)
-        perception = load_perception(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
+        classifier = load_eval_classifier(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=train_ds)
-        scores, groups = evaluate(model, test_ds, ev, ds, trainer.dtype, perception, stop_fn)
+        scores, groups = evaluate(model, test_ds, ev, ds, trainer.dtype, classifier, stop_fn)
         scores = {"params": float(n_params), **scores, **dataset_statistics(train_ds, test_ds)}
         t.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from wat.data.transitions import TransitionSampler
+from wat.data.training_sampler import TrainingSampler
 from wat.models.predictor import Predictor
 from wat.tracking import Tracker
 
@@ -57,7 +57,7 @@ def save_atomic(obj: Any, path: Path) -> None:
 
 
 class Trainer:
-    """Trains any :class:`Predictor` on batches from a :class:`TransitionSampler`.
+    """Trains any :class:`Predictor` on batches from a :class:`TrainingSampler`.
 
     Args:
         epochs: number of epochs.
@@ -100,7 +100,7 @@ class Trainer:
                 "epoch": epoch, "history": history, "meta": dict(meta),
                 "rng": {"torch": torch.get_rng_state(), "epoch_seed_next": epoch}}
 
-    def validate(self, model: Predictor, sampler: TransitionSampler, seed: int) -> dict[str, float]:
+    def validate(self, model: Predictor, sampler: TrainingSampler, seed: int) -> dict[str, float]:
         """Mean loss terms on ``val_batches`` fixed batches, model in eval mode (BN running stats)."""
         model.eval()
         rng = np.random.default_rng([seed, 10**6])
@@ -114,8 +114,8 @@ class Trainer:
         model.train()
         return {f"val_{k}": v / self.val_batches for k, v in sums.items()}
 
-    def fit(self, model: Predictor, sampler: TransitionSampler, *, seed: int, run_dir: Path, tracker: Tracker,
-            meta: Mapping[str, Any], val_sampler: TransitionSampler | None = None,
+    def fit(self, model: Predictor, sampler: TrainingSampler, *, seed: int, run_dir: Path, tracker: Tracker,
+            meta: Mapping[str, Any], val_sampler: TrainingSampler | None = None,
             callbacks: list[EpochCallback] | None = None) -> dict[str, Any]:
         """Train (resuming from ``run_dir/last.pt`` if present) and return a summary.
 

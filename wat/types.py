@@ -20,7 +20,7 @@ class MotionBatch:
     """One training/validation batch, as produced by the weakly-supervised sampler.
 
     Rows are grouped per history: the ground-truth continuation first, then its pseudo-transition
-    futures, then an optional real-transition sequence (see ``wat.data.transitions``).
+    futures, then an optional real-transition sequence (see ``wat.data.training_sampler``).
 
     Attributes:
         history: ``(B, t_his, D)`` observed poses ``x_1..x_N``.

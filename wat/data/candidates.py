@@ -1,5 +1,10 @@
 """Building ``data_cand``: for every sequence, candidate continuations from every action, best first.
 
+``python -m wat.data.candidates IN.npz OUT.npz --t-his N`` adds ``data_cand`` to your own sequences:
+``IN.npz`` holds ``data`` in the official layout (action -> list of ``(T, D)`` arrays, or of dicts
+with ``'poses'``); ``OUT.npz`` gets the same ``data`` plus ``data_cand``. Build it once per split
+(candidates come from the same split).
+
 The official repository ships ``data_cand`` inside its preprocessed files but not the code that made
 it (``wat-reference.md`` §1.4). We rebuild it the way the sampler consumes it: for a sequence ``s``
 with last history pose ``x = s[t_his - 1]`` (history taken at the sequence start) and an action
@@ -12,6 +17,10 @@ over ``c``'s opening frames (the same window the sampler searches), ``s`` itself
 """
 
 from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -102,3 +111,36 @@ def build_candidates(data: dict[str, list[np.ndarray]], t_his: int, window_fract
                 entry[b] = (row if top_k is None else row[:top_k]).astype(np.int64)
             out[f"{a}_{i}"] = entry
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """CLI; returns the exit status."""
+    p = argparse.ArgumentParser(prog="python -m wat.data.candidates", description=__doc__.splitlines()[0])
+    p.add_argument("inp", type=Path, help="input .npz with 'data'")
+    p.add_argument("out", type=Path, help="output .npz (data + data_cand)")
+    p.add_argument("--t-his", type=int, required=True, help="history length (query pose = frame t_his - 1)")
+    p.add_argument("--window-fraction", type=float, default=0.1, help="search window, fraction of a candidate")
+    p.add_argument("--window-min", type=int, default=25, help="search window lower bound (official 25; BABEL 10)")
+    p.add_argument("--top-k", type=int, default=None, help="keep the best k per (sequence, action); default all")
+    a = p.parse_args(argv)
+    try:
+        with np.load(a.inp, allow_pickle=True) as z:
+            data = z["data"].item()
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"error: {a.inp}: cannot read 'data' ({exc})", file=sys.stderr)
+        return 1
+    poses = {k: [s["poses"] if isinstance(s, dict) else s for s in v] for k, v in data.items()}
+    short = [(k, i) for k, v in poses.items() for i, s in enumerate(v) if len(s) < a.t_his]
+    if short:
+        print(f"error: {a.inp}: sequence data['{short[0][0]}'][{short[0][1]}] is shorter than --t-his", file=sys.stderr)
+        return 1
+    cand = build_candidates(poses, a.t_his, a.window_fraction, a.window_min, a.top_k)
+    tmp = a.out.with_suffix(".tmp.npz")
+    np.savez(tmp, data=np.array(data, dtype=object), data_cand=np.array(cand, dtype=object))
+    tmp.replace(a.out)
+    print(f"wrote {a.out}: data_cand for {len(cand)} sequences")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -159,17 +159,17 @@ class MotionDataset:
                 key = f"{a}_{i}"
                 if key not in cand:
                     raise DataError(f"{self.path}: data_cand has no entry '{key}'; rebuild it with "
-                                    "python -m wat.data.build_candidates")
+                                    "python -m wat.data.candidates")
                 entry = {}
                 for b in self.actions:
                     if b not in cand[key]:
                         raise DataError(f"{self.path}: data_cand['{key}'] has no list for action '{b}'; rebuild it "
-                                        "with python -m wat.data.build_candidates")
+                                        "with python -m wat.data.candidates")
                     idx = np.asarray(cand[key][b], dtype=np.int64).reshape(-1)
                     if idx.size and (idx.min() < 0 or idx.max() >= len(self.raw[b])):
                         raise DataError(f"{self.path}: data_cand['{key}']['{b}'] points outside data['{b}'] "
                                         f"(0..{len(self.raw[b]) - 1}); rebuild it with "
-                                        "python -m wat.data.build_candidates")
+                                        "python -m wat.data.candidates")
                     entry[b] = idx
                 out[key] = entry
         return out

@@ -14,8 +14,8 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from wat.data.build import load_split
 from wat.data.dataset import DataError
+from wat.data.loading import load_split
 from wat.data.summary import summarize, table1_row
 
 log = logging.getLogger("wat.data.describe")

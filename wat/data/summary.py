@@ -23,7 +23,7 @@ import numpy as np
 
 from wat.data.candidates import nearest_frame_distances
 from wat.data.dataset import MotionDataset
-from wat.data.transitions import estimate_step, transition_length
+from wat.data.training_sampler import estimate_step, transition_length
 
 
 def _history_features(ds: MotionDataset) -> tuple[np.ndarray, np.ndarray]:

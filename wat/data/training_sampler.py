@@ -109,7 +109,7 @@ class _Row:
     history_action: int
 
 
-class TransitionSampler:
+class TrainingSampler:
     """Draws weakly-supervised training batches from a :class:`MotionDataset`.
 
     Args:

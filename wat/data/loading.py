@@ -8,7 +8,7 @@ from typing import Any
 
 from wat.data.dataset import DataError, MotionDataset
 from wat.data.synthetic import SyntheticSpec, ensure_synthetic
-from wat.data.transitions import TransitionSampler
+from wat.data.training_sampler import TrainingSampler
 
 
 def synthetic_spec(ds: Mapping[str, Any]) -> SyntheticSpec:
@@ -58,7 +58,7 @@ def load_split(ds: Mapping[str, Any], data_dir: str, split: str, with_transition
     )
 
 
-def make_sampler(dataset: MotionDataset, ds: Mapping[str, Any]) -> TransitionSampler:
+def make_sampler(dataset: MotionDataset, ds: Mapping[str, Any]) -> TrainingSampler:
     """The weakly-supervised sampler configured by ``ds.sampler`` over ``dataset``."""
     s = dict(ds["sampler"])
-    return TransitionSampler(dataset, max_len=int(ds["max_len"]), **s)
+    return TrainingSampler(dataset, max_len=int(ds["max_len"]), **s)

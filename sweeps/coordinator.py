@@ -1,4 +1,4 @@
-"""``python -m sweeps.run study=<name> [--n-trials N] [--workers W] [--storage URL] [--seed S] [overrides...]``
+"""``python -m sweeps study=<name> [--n-trials N] [--workers W] [--storage URL] [--seed S] [overrides...]``
 
 An Optuna study over the Hydra config: every trial composes ``conf/`` with the spec's overrides, the
 command line's overrides and its sampled parameters, and calls the same ``wat.run.run`` as
@@ -34,7 +34,7 @@ log = logging.getLogger("sweeps")
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     """Options, ``study=<name>`` and the Hydra overrides (in any order)."""
-    p = argparse.ArgumentParser(prog="python -m sweeps.run", description="Optuna study over the Hydra config "
+    p = argparse.ArgumentParser(prog="python -m sweeps", description="Optuna study over the Hydra config "
                                 "(defaults of every option: the study spec sweeps/<name>.yaml).")
     p.add_argument("overrides", nargs="*", help="study=<name | path/to/spec.yaml>, then Hydra overrides "
                    "applied to every trial (e.g. trainer.epochs=10 eval=quick dataset=synthetic_ntu)")
@@ -58,9 +58,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def warm_up(resolved: dict[str, Any], output_dir: str) -> None:
     """Generate the dataset and train the cached evaluation classifier once, before workers race for them."""
-    from wat.data.build import load_split
     from wat.data.dataset import DataError
-    from wat.perception import load_perception
+    from wat.data.loading import load_split
+    from wat.eval_classifier import load_eval_classifier
     from wat.tracking import NullTracker
 
     ds = resolved["dataset"]
@@ -68,7 +68,7 @@ def warm_up(resolved: dict[str, Any], output_dir: str) -> None:
     try:
         train = load_split(ds, data_dir, "train", with_transitions=ds["sampler"]["gt_transi"])
         test = load_split(ds, data_dir, "test", with_transitions=False)
-        load_perception(ds, train, test, output_dir, resolved["eval"]["fid_mode"] == "standard", NullTracker())
+        load_eval_classifier(ds, train, test, output_dir, resolved["eval"]["fid_mode"] == "standard", NullTracker())
     except DataError as exc:
         raise SweepError(str(exc)) from None
 
@@ -106,7 +106,7 @@ def _command(opts: argparse.Namespace, n_trials: int, workers: int) -> str:
         args.append(f"--storage={opts.storage}")
     if opts.study_name:
         args.append(f"--study-name={opts.study_name}")
-    return "python -m sweeps.run " + shlex.join(args)
+    return "python -m sweeps " + shlex.join(args)
 
 
 def sweep(opts: argparse.Namespace) -> int:
@@ -116,7 +116,7 @@ def sweep(opts: argparse.Namespace) -> int:
 
     from sweeps import study as st
     from sweeps.export import plots, ranked_best, summary_md, write_overlays
-    from sweeps.tracking import client_for, close_parent, open_parent, record_trial
+    from sweeps.mlflow_runs import client_for, close_parent, open_parent, record_trial
     from wat.config import config_hash
     from wat.tracking import experiment_id, tracking_uri
 

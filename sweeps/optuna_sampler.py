@@ -128,7 +128,7 @@ class QMCThenTPESampler(BaseSampler):
         """Nothing to reseed: every trial's randomness is derived from ``(seed, number)``."""
 
 
-def make_sampler(sampler: Mapping[str, Any], space: Mapping[str, BaseDistribution]) -> QMCThenTPESampler:
+def make_optuna_sampler(sampler: Mapping[str, Any], space: Mapping[str, BaseDistribution]) -> QMCThenTPESampler:
     """The sampler of a spec's ``sampler`` section (``seed``, ``qmc_trials``, ``qmc``, ``tpe``)."""
     return QMCThenTPESampler(space=space, qmc_trials=int(sampler["qmc_trials"]), seed=int(sampler["seed"]),
                              qmc=sampler["qmc"], tpe=sampler["tpe"])

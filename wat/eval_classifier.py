@@ -1,4 +1,4 @@
-"""The evaluation "perception" network: the action classifier behind Acc and FID, and its GT statistics.
+"""The evaluation "classifier" network: the action classifier behind Acc and FID, and its GT statistics.
 
 Two sources, chosen by the dataset config:
 
@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 
 
 @dataclass
-class Perception:
+class EvalClassifier:
     """The classifier and the GT feature statistics FID compares against.
 
     Attributes:
@@ -88,8 +88,8 @@ def _stats(model: ActionClassifier, ds: MotionDataset, max_len: int, centered: b
     return {"mu": mu, "sigma": sigma, "accuracy": 100.0 * accuracy(logits, label)}
 
 
-def load_perception(ds_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                    centered: bool, tracker: Any) -> Perception:
+def load_eval_classifier(ds_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
+                    centered: bool, tracker: Any) -> EvalClassifier:
     """The classifier and GT statistics for this dataset (see the module docstring)."""
     c = ds_cfg["classifier"]
     off = ds_cfg.get("official_classifier")
@@ -104,7 +104,7 @@ def load_perception(ds_cfg: Mapping[str, Any], train: MotionDataset, test: Motio
         for split in ("train", "test"):
             g = load_gt_statistics(folder / f"gt_features_{split}.npz")
             gt[split] = (g["mu"], g["cov"]) if not centered else feature_statistics(g["feats"], centered=True)
-        return Perception(model, gt, centered, {"source": str(ckpts[-1])})
+        return EvalClassifier(model, gt, centered, {"source": str(ckpts[-1])})
     max_len = int(ds_cfg["max_len"])
     fp = fingerprint(train, test, c)
     folder = Path(output_dir) / "classifiers" / f"{ds_cfg['name']}-{fp}"
@@ -139,4 +139,4 @@ def load_perception(ds_cfg: Mapping[str, Any], train: MotionDataset, test: Motio
         s = _stats(model, d, max_len, centered, 256)
         gt[split] = (s["mu"], s["sigma"])
     tracker.log_metrics({"classifier_test_acc": info["test_accuracy"], "classifier_train_acc": info["train_accuracy"]})
-    return Perception(model, gt, centered, {"source": str(ck), **info})
+    return EvalClassifier(model, gt, centered, {"source": str(ck), **info})
