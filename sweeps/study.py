@@ -368,7 +368,8 @@ def work(ctx: Context) -> int:
     storage = open_storage(ctx.storage)
     space = {p.name: p.distribution for p in ctx.spec.space}
     study = optuna.load_study(study_name=ctx.study, storage=storage,
-                              sampler=make_optuna_sampler(ctx.spec.sampler, space), pruner=make_pruner(ctx.spec.pruner, ctx.spec.multi_objective))
+                              sampler=make_optuna_sampler(ctx.spec.sampler, space),
+                              pruner=make_pruner(ctx.spec.pruner, ctx.spec.multi_objective))
     client = client_for(ctx.mlflow_uri) if ctx.mlflow_uri else None
     done = 0
     while (trial := claim(study, storage)) is not None:
