@@ -19,7 +19,6 @@ batches. ``step`` (the paper's ``1/k``) is estimated from the training data when
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -269,8 +268,3 @@ class TrainingSampler:
     def sample(self, n_histories: int, rng: np.random.Generator) -> MotionBatch:
         """:meth:`sample_arrays` as a float32 :class:`MotionBatch`."""
         return MotionBatch.from_numpy(self.sample_arrays(n_histories, rng))
-
-    def epoch(self, n_batches: int, n_histories: int, rng: np.random.Generator) -> Iterator[MotionBatch]:
-        """``n_batches`` batches of ``n_histories`` histories each."""
-        for _ in range(n_batches):
-            yield self.sample(n_histories, rng)
