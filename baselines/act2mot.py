@@ -1,9 +1,9 @@
-"""Action2Motion (Guo et al., ACM MM 2020) adapted to history-conditioned prediction (WAT paper §4.2).
+"""Action2Motion (Guo et al., ACM MM 2020) adapted to history-conditioned prediction (WAT paper Sec. 4.2).
 
-WAT §4.2: "Action2Motion relies on a frame-wise motion VAE with GRUs to encode the temporal information.
+WAT Sec. 4.2: "Action2Motion relies on a frame-wise motion VAE with GRUs to encode the temporal information.
 We adapt their VAE so as to take the temporal feature of historical poses as an additional input for both
 encoding and decoding. This temporal feature is extracted from a GRU-based temporal data encoding module."
-WAT publishes no baseline code; the adaptation follows ``/work/shared/reference/baselines.md`` §2.3:
+WAT publishes no baseline code; our adaptation (``docs/baselines.md``, "Action2Motion adaptation"):
 
 * history encoder: ``GRU(D -> nh_history)`` over ``X``; ``h_x`` is its state after ``x_N``;
 * frame condition ``c_t = [one_hot(a), h_x, t / (H - 1)]`` (A2M's time counter ``t / (T - 1)`` with
@@ -12,8 +12,8 @@ WAT publishes no baseline code; the adaptation follows ``/work/shared/reference/
   posterior ``q(z_t | y_t, c_t)`` (1 layer), learned prior ``p(z_t | y_{t-1}, c_t)`` (1 layer), decoder
   ``p(y_t | y_{t-1}, c_t, z_t)`` (2 layers); a **frame-level** latent ``z_t`` (A2M: 30-d);
 * ``y_0 = x_N``; the decoder's hidden states start from ``tanh(Linear(h_x))`` (prior/posterior states
-  start at zero, as in A2M) and it predicts residuals to ``x_N`` (the "optional, matches WAT's RNN" items
-  of the note); no Lie/FK head (SMPL axis-angle already is A2M's Lie parametrisation, minus FK);
+  start at zero, as in A2M) and it predicts residuals to ``x_N`` (both as WAT's RNN); no Lie/FK head
+  (SMPL axis-angle already is A2M's Lie parametrisation, minus FK);
 * training feeds the decoder and prior the ground-truth previous frame, or (with probability
   ``self_feed_prob``, once per batch) the model's own previous prediction: A2M's ``tf_ratio = 0.6`` whose
   name is inverted in the original code, made explicit here;
@@ -25,10 +25,11 @@ WAT publishes no baseline code; the adaptation follows ``/work/shared/reference/
   averaged over the supervised (row, frame) pairs; optional ``stop`` (BCE of a learned stop head).
 
 Sampling draws ``z_t`` from the learned prior at every frame and feeds ``yhat_t`` back: the per-frame
-noise is what makes A2M jitter (WAT §4.3, Fig. 5a), so WAT's variance stop rule (eq. 8) does not apply.
-The alternative stop strategies of the note (§2.3 a-d) are the pure functions at the end of this module;
-:func:`build_stop_strategy` (the ``stop`` node of ``conf/method/act2mot.yaml``, a Hydra partial) turns the
-chosen one into a uniform ``(motion, action, generator) -> stop frame`` callable for the evaluator.
+noise is what makes A2M jitter (WAT Sec. 4.3, Fig. 5a), so WAT's variance stop rule (eq. 8) does not apply.
+The alternative stop strategies (``docs/baselines.md``, "Stopping Action2Motion") are the pure functions at
+the end of this module; :func:`build_stop_strategy` (the ``stop`` node of ``conf/method/act2mot.yaml``, a
+Hydra partial) turns the chosen one into a uniform ``(motion, action, generator) -> stop frame`` callable
+for the evaluator.
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ class _StackedGRUCells(nn.Module):
 
 
 class Act2Mot(Predictor):
-    """Action2Motion's frame-level GRU CVAE conditioned on a GRU summary of the history (WAT §4.2)."""
+    """Action2Motion's frame-level GRU CVAE conditioned on a GRU summary of the history (WAT Sec. 4.2)."""
 
     def __init__(
         self,
@@ -269,14 +270,9 @@ class Act2Mot(Predictor):
     def sample_with_stop(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> tuple[Tensor, Tensor | None]:
-        """Draw ``k`` futures per row, with the learned stop probabilities if the head exists.
+        """:meth:`sample`, plus the learned stop probabilities if the head exists.
 
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            k: samples per row.
-            horizon: frames ``H``.
-            generator: source of the per-frame prior noise.
+        Arguments as :meth:`wat.models.predictor.Predictor.sample`.
 
         Returns:
             ``(samples (B, K, H, D), stop_prob (B, K, H) or None)``; ``stop_prob[..., t]`` is the predicted
@@ -296,26 +292,19 @@ class Act2Mot(Predictor):
     def sample(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> Tensor:
-        """Draw ``k`` futures per row, ``z_t`` from the learned prior at every frame.
+        """:meth:`wat.models.predictor.Predictor.sample` with ``z_t`` drawn from the learned prior at every frame.
 
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            k: samples per row.
-            horizon: frames ``H``.
-            generator: source of the per-frame prior noise.
-
-        Returns:
-            ``(B, K, H, D)``.
+        ``generator`` supplies the per-frame prior noise (one ``(H, nz)`` draw per sample).
         """
         return self.sample_with_stop(history, action, k, horizon, generator)[0]
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Stop strategies (note §2.3): WAT's variance rule (eq. 8) never fires, or fires at random, on A2M's jittery
-# output, and WAT's supplement (which lists the strategies it tried) is unavailable.  Each function returns
-# the stop frame j* on the full timeline [X; Yhat] (index 0 = first history frame), so that
-# ``wat.metrics.stop_lengths(j*, t_his)`` future frames are kept, exactly like ``wat.metrics.stop_frames``.
+# Stop strategies (docs/baselines.md, "Stopping Action2Motion"): WAT's variance rule (eq. 8) never fires, or
+# fires at random, on A2M's jittery output, and WAT's supplement (which lists the strategies it tried) is
+# unavailable.  Each function returns the stop frame j* on the full timeline [X; Yhat] (index 0 = first
+# history frame), so that ``wat.metrics.stop_lengths(j*, t_his)`` future frames are kept, exactly like
+# ``wat.metrics.stop_frames``.
 # ---------------------------------------------------------------------------------------------------------
 def _clamp_stop(stop: Tensor, t_total: int, min_len: int) -> Tensor:
     """Clamp stop frames to ``[min_len - 1, T - 1]`` (WAT's minimum length and last-frame fallback)."""

@@ -1,7 +1,7 @@
-"""ACTOR (Petrovich et al., ICCV 2021) adapted to history-conditioned prediction (WAT paper §4.2).
+"""ACTOR (Petrovich et al., ICCV 2021) adapted to history-conditioned prediction (WAT paper Sec. 4.2).
 
-WAT §4.2: "we modify the transformer decoder of ACTOR to condition it on the historical motion."  WAT
-publishes no baseline code; this follows ``/work/shared/reference/baselines.md`` §3.3, **option A**
+WAT Sec. 4.2: "we modify the transformer decoder of ACTOR to condition it on the historical motion."  WAT
+publishes no baseline code; this is ``docs/baselines.md`` ("ACTOR adaptation"), **option A**
 (memory = ``[z + b_a ; history tokens]``, the closer reading of that one sentence):
 
 * encoder (ACTOR's, unchanged): ``[mu_token[a], sigma_token[a], Linear(y_1..y_T)]`` + sinusoidal PE
@@ -35,7 +35,7 @@ import torch
 from torch import Tensor, nn
 
 from wat import losses
-from wat.models.backbones.transformer import SinusoidalPositionalEncoding
+from wat.models.backbones.transformer import LayerSizes, SinusoidalPositionalEncoding
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
 
@@ -87,20 +87,16 @@ class ACTOR(Predictor):
         self.weights = {k: float(v) for k, v in weights.items()}
         self.rec_reduction = rec_reduction
 
-        def encoder(n: int) -> nn.TransformerEncoder:
-            layer = nn.TransformerEncoderLayer(d_model, n_head, dim_feedforward=d_ff, dropout=dropout,
-                                               activation="gelu", batch_first=True)
-            return nn.TransformerEncoder(layer, num_layers=n, enable_nested_tensor=False)
-
+        sizes = LayerSizes(d_model=d_model, n_head=n_head, d_ff=d_ff, dropout=dropout)
         self.pe = SinusoidalPositionalEncoding(d_model=d_model, max_len=max_len, dropout=dropout)
         # encoder q(z | Y, a): ACTOR's muQuery / sigmaQuery per action (randn init, as ACTOR)
         self.mu_query = nn.Parameter(torch.randn(n_action, d_model))
         self.sigma_query = nn.Parameter(torch.randn(n_action, d_model))
         self.skel_embed = nn.Linear(n_features, d_model)
-        self.encoder = encoder(n_layer)
+        self.encoder = sizes.encoder(n_layer)
         # history encoder (the adaptation)
         self.history_embed = nn.Linear(n_features, d_model)
-        self.history_encoder = encoder(n_layer_history)
+        self.history_encoder = sizes.encoder(n_layer_history)
         # decoder p(Y | z, X, a): ACTOR's actionBiases and TransformerDecoder
         self.action_bias = nn.Parameter(torch.randn(n_action, d_model))
         dec_layer = nn.TransformerDecoderLayer(d_model, n_head, dim_feedforward=d_ff, dropout=dropout,
@@ -174,17 +170,9 @@ class ACTOR(Predictor):
     def sample(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> Tensor:
-        """Draw ``k`` futures per row with ``z ~ N(0, I)``.
+        """:meth:`wat.models.predictor.Predictor.sample` with ``z ~ N(0, I)`` (ACTOR's prior).
 
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            k: samples per row.
-            horizon: frames ``H``.
-            generator: source of the latent noise.
-
-        Returns:
-            ``(B, K, H, D)``.
+        ``generator`` supplies the latent noise, one ``d_model``-vector per sample.
         """
         b, _, d = history.shape
         z = torch.randn((b * k, self.d_model), generator=generator, dtype=history.dtype, device=history.device)

@@ -1,17 +1,17 @@
-"""DLow (Yuan & Kitani, ECCV 2020) adapted to action-driven prediction (WAT paper §4.2).
+"""DLow (Yuan & Kitani, ECCV 2020) adapted to action-driven prediction (WAT paper Sec. 4.2).
 
-WAT §4.2: "we adapt the VAE in DLow to take the action label as input."  WAT publishes no baseline code
+WAT Sec. 4.2: "we adapt the VAE in DLow to take the action label as input."  WAT publishes no baseline code
 (its ``motion_pred/exp_dlow.py`` is an unused copy of Khrylx/DLow); this follows
-``/work/shared/reference/baselines.md`` §4.3.  Two stages, two methods:
+``docs/baselines.md`` ("DLow adaptation").  Two stages, two methods:
 
 **Stage 1, ``dlow_vae`` (:class:`DLowVAE`)**: DLow's history-conditioned GRU CVAE plus an action embedding
 ``h_a = Linear(one_hot(a))``: encoder MLP on ``[h_x, h_y, h_a]``, decoder ``GRUCell`` on
 ``[h_x, h_a, z, y_{t-1}]`` with ``y_0 = x_N`` and the initial state ``drnn_mlp(h_x)``, a **sequence-level**
 ``z`` with prior ``N(0, I)``.  This is exactly WAT's official ``ActVAE`` minus its learned prior, so the
 network is :class:`wat.models.backbones.rnn.RNNBackbone` (fast recurrences) without the prior head and
-without BatchNorm (DLow's MLPs have none); the decoder predicts residuals to ``x_N`` (WAT's choice,
-recommended by the note).  DLow's VAE loss ``[sum ||Yhat - Y||^2 + lambda_v ||x_N - yhat_1||^2 + beta KL] / B``
-becomes, on WAT's padded and masked futures::
+without BatchNorm (DLow's MLPs have none); the decoder predicts residuals to ``x_N`` (WAT's choice; see
+``docs/baselines.md``, "DLow adaptation").  DLow's VAE loss
+``[sum ||Yhat - Y||^2 + lambda_v ||x_N - yhat_1||^2 + beta KL] / B`` becomes, on WAT's padded and masked futures::
 
     rec * reconstruction(Yhat, Y, mask) + v * mean_b ||x_N - yhat_1||^2 + kl * mean_b KL(q || N(0, I))
 
@@ -39,7 +39,6 @@ by the :class:`DLow` constructor with ``stage1_run_id``), never from a hand-copi
 
 from __future__ import annotations
 
-import os
 import tempfile
 from collections.abc import Mapping
 
@@ -94,7 +93,7 @@ class DLowNet(RNNBackbone):
 
 
 class DLowVAE(Predictor):
-    """Stage 1: DLow's history-conditioned GRU CVAE with the action label added (WAT §4.2)."""
+    """Stage 1: DLow's history-conditioned GRU CVAE with the action label added (WAT Sec. 4.2)."""
 
     def __init__(
         self,
@@ -223,17 +222,6 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
     return checkpoint["model"]
 
 
-def default_tracking_uri() -> str:
-    """``MLFLOW_TRACKING_URI``, else the default sqlite store under ``$WAT_OUTPUT_DIR`` (or ``outputs``).
-
-    The same rule as :func:`wat.tracking.tracking_uri` with ``tracking.uri: null`` and the default
-    ``paths.output_dir``; a run with another ``paths.output_dir`` passes ``tracking_uri`` explicitly.
-    """
-    from wat.tracking import tracking_uri
-
-    return tracking_uri({"uri": None}, os.environ.get("WAT_OUTPUT_DIR", "outputs"))
-
-
 class DLow(Predictor):
     """Stage 2: DLow's ``NFDiag`` mapping network producing ``K`` diverse codes over a frozen stage-1 VAE."""
 
@@ -242,7 +230,7 @@ class DLow(Predictor):
         *,
         vae: DLowVAE,
         stage1_run_id: str,
-        tracking_uri: str | None,
+        tracking_uri: str,
         k: int,
         nh_rnn: int,
         nh_mlp: list[int],
@@ -255,7 +243,7 @@ class DLow(Predictor):
             vae: the stage-1 model, built from the stage-1 config (``conf/method/dlow_vae.yaml``); its
                 weights are replaced by those of ``stage1_run_id``.
             stage1_run_id: MLflow run id of the finished ``dlow_vae`` run (mandatory, no default).
-            tracking_uri: MLflow URI holding that run; ``None`` = :func:`default_tracking_uri`.
+            tracking_uri: MLflow URI holding that run (the config passes the store ``wat.run`` logs to).
             k: number of codes ``K`` per (history, label), fixed (DLow ``nk``: 10, WAT's samples per label).
             nh_rnn: hidden size of the mapping network's history GRU (DLow 128).
             nh_mlp: tanh MLP hidden sizes (DLow ``[1024, 512]``).
@@ -277,8 +265,7 @@ class DLow(Predictor):
         self.fixed_k = k  # Predictor contract: sample() draws exactly k
         self.d_scale = float(d_scale)
         self.stage1_run_id = stage1_run_id
-        uri = tracking_uri if tracking_uri else default_tracking_uri()
-        state = load_stage1(stage1_run_id, uri)
+        state = load_stage1(stage1_run_id, tracking_uri)
         try:
             vae.load_state_dict(state)
         except RuntimeError as exc:

@@ -1,5 +1,7 @@
-"""Choose Action2Motion's stop strategy on the training split (paper §4.3: "we tested different stopping
-strategies ... and report the one that gave the best results").
+"""Choose Action2Motion's stop strategy on the training split.
+
+Paper Sec. 4.3: "we tested different stopping strategies ... and report the one that gave the best
+results"; the candidates are in ``docs/baselines.md`` ("Stopping Action2Motion").
 
 ``python -m baselines.select_stop CHECKPOINT [--histories N] [--k K]`` loads a trained ``act2mot`` run's
 ``last.pt`` (its resolved config is stored inside), draws ``N`` training histories per action, samples
@@ -25,6 +27,7 @@ from omegaconf import OmegaConf
 
 from baselines.act2mot import build_stop_strategy
 from wat.config import register_resolvers
+from wat.data.loading import horizon as prediction_horizon
 from wat.data.loading import load_split
 from wat.evaluate import draw_histories, gt_futures
 from wat.metrics import ade_dtw, stop_lengths
@@ -33,13 +36,13 @@ CANDIDATES = ("variance", "fixed_length", "sampled_length", "smoothed_variance")
 
 
 @torch.no_grad()
-def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, ds: dict, histories: int, k: int,
+def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, data_cfg: dict, histories: int, k: int,
                      seed: int) -> dict[str, dict[str, float]]:
     """ADE_w and length error of each candidate strategy on training histories (GT label only)."""
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     t_his = train.t_his
-    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
+    horizon = prediction_horizon(data_cfg)
     hist = draw_histories(train, histories, rng)
     x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist]))
     labels = torch.tensor([a for a, _ in hist])
@@ -68,14 +71,14 @@ def main(argv: list[str] | None = None) -> None:
     register_resolvers()
     ck = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
     cfg = OmegaConf.create(ck["meta"]["config"])
-    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
-    train = load_split(ds, cfg.paths.data_dir, "train", with_transitions=False)
+    data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
+    train = load_split(data_cfg, cfg.paths.data_dir, "train", with_transitions=False)
     model = instantiate(cfg.method.model)
     model.load_state_dict(ck["model"])
     model.eval()
     stop_cfg = {k: v for k, v in OmegaConf.to_container(cfg.method.stop, resolve=True).items()
                 if k not in ("_target_", "_partial_", "strategy")}
-    scores = score_strategies(model, train, stop_cfg, ds, a.histories, a.k, a.seed)
+    scores = score_strategies(model, train, stop_cfg, data_cfg, a.histories, a.k, a.seed)
     for name, s in scores.items():
         print(json.dumps({"strategy": name, **{k: round(v, 4) for k, v in s.items()}}))
     print(json.dumps({"selected": min(scores, key=lambda n: scores[n]["length_error"])}))

@@ -2,7 +2,7 @@
 
 One official GRAB Div_w batch: 20 groups (5 histories × 4 labels) × 45 pairs (nk = 10 samples) =
 900 pairs, sequences padded to 527 frames × 165 dims, lengths U[75, 526], float32, random-walk data
-from a seeded numpy generator (wat-reference §5.4, perf-baseline §4).  fastdtw (pure Python) runs on
+from a seeded numpy generator (docs/performance.md, "Official DTW diversity").  fastdtw (pure Python) runs on
 a random subset of the pairs and its time is scaled to 900 pairs; its error is measured against the
 exact DTW of the same pairs.  Prints one JSON object.
 

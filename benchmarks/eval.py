@@ -4,13 +4,15 @@ Shape as the official ``run.sh`` evaluation (``--nk 10 --bs 5``): 5 histories x 
 = 200 rows, t_his 25, horizon 526, D 165, WAT RNN of the GRAB size (nz 128, GRU 128, MLP [300, 200]),
 untrained weights (the cost does not depend on them, except through the stop frames; to make the
 stop lengths realistic the samples are stopped by the official criterion on the generated motion and,
-for the DTW part, also on random-walk motions that freeze at U[75, 526] as in perf-baseline.md §4).
+for the DTW part, also on random-walk motions that freeze at U[75, 526], the "rand" scenario of
+docs/performance.md, "Official DTW diversity").
 
 Parts timed (median over ``--reps`` after a warm-up): ``sample`` (prior sampling of 200 rows),
 ``stop`` (variance stop on 200 x 551 frames), ``div_w_exact`` (exact DTW Div_w over 20 x 45 pairs),
 ``div_w_fastdtw`` (fastdtw radius 1 with a Euclidean frame cost on a subset of pairs, scaled to 900).
-The official CPU path for the same batch is 23.6 s in float64 (perf-baseline.md §3: sampling 1.214 +
-stop 0.526 + classifier 0.504 + Div 0.052 + Div_w 21.29 s); it is quoted, not re-measured.
+The official CPU path for the same batch is 23.6 s in float64 (docs/performance.md, "Official evaluation
+batch": sampling 1.214 + stop 0.526 + classifier 0.504 + Div 0.052 + Div_w 21.29 s); it is quoted, not
+re-measured.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ def _timeit(fn, reps: int) -> tuple[float, object]:
 
 def frozen_walks(rng: np.random.Generator, rows: int, t_his: int, horizon: int,
                  dim: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Random walks that freeze at a random future length U[75, 526] (perf-baseline.md §4 'rand')."""
+    """Random walks that freeze at a random future length U[75, 526] (the official DTW figures' 'rand')."""
     steps = rng.normal(0, 0.01, size=(rows, t_his + horizon, dim))
     lens = rng.integers(75, horizon + 1, size=rows)
     for i, n in enumerate(lens):
@@ -111,7 +113,7 @@ def main() -> None:
         "official_batch_f64_s": OFFICIAL_BATCH_F64_S,
         "ratio_official_over_ours": round(OFFICIAL_BATCH_F64_S / total, 1),
         "official_div_w_f64_s": OFFICIAL_DIV_W_F64_S,
-        "note": "official figures quoted from shared/reference/perf-baseline.md §3-4 (float64), not re-measured",
+        "note": "official figures quoted from docs/performance.md (float64), not re-measured",
     }, indent=1))
 
 

@@ -23,7 +23,7 @@ float32 into a preallocated output (median of 5, before and after).  FLOPs of on
 backward; Adam is elementwise and not counted) come from ``torch.utils.flop_counter.FlopCounterMode``.
 
 The official reference figure (3.391 s median per 128-row GRAB float32 step, official ``ActVAE`` + loss,
-2 threads, 2-core machine) is quoted from ``shared/reference/perf-baseline.md`` §1-2; it is not
+2 threads, 2-core machine) is quoted from ``docs/performance.md`` ("Official training step"); it is not
 re-measured here.  ``--with-reference`` additionally times, alternating with the WAT step in the same
 run and on the same weights, :class:`OfficialStyleStep` -- the official computation written as the
 official code writes it (Python ``nn.GRUCell`` loops under autograd) -- which gives a same-machine,
@@ -58,9 +58,9 @@ from wat.models.cvae import WAT
 from wat.types import MotionBatch
 
 OFFICIAL_GRAB_F32_MEDIAN_S = 3.391
-"""Official ActVAE GRAB 128-row float32 training step median (perf-baseline.md §1-2, not re-measured)."""
+"""Official ActVAE GRAB 128-row float32 training step median (docs/performance.md, not re-measured)."""
 OFFICIAL_GRAB_F32_GFLOP = 197.2
-"""Counted FLOPs of the official GRAB 128-row step (perf-baseline.md §6)."""
+"""Counted FLOPs of the official GRAB 128-row step (docs/performance.md, "Official training step")."""
 TARGET_GRAB_S = 1.7
 
 SHAPES: dict[str, dict] = {
@@ -414,7 +414,7 @@ def main() -> None:
         med = result["grab"]["median_s"]
         result["vs_official"] = {
             "official_median_s": OFFICIAL_GRAB_F32_MEDIAN_S,
-            "official_source": "shared/reference/perf-baseline.md §1-2 (GRAB, 128 rows, f32, 2 threads); "
+            "official_source": "docs/performance.md, 'Official training step' (GRAB, 128 rows, f32, 2 threads); "
             "reference figure, not re-measured in this run",
             "official_gflop_per_step": OFFICIAL_GRAB_F32_GFLOP,
             "speedup": OFFICIAL_GRAB_F32_MEDIAN_S / med,

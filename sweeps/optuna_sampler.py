@@ -25,6 +25,8 @@ from optuna.samplers import BaseSampler, TPESampler
 from optuna.study import Study
 from optuna.trial import FrozenTrial, TrialState
 
+from wat.rng import derive_seed
+
 
 def qmc_points(n_dims: int, n: int, *, seed: int, qmc_type: str, scramble: bool) -> np.ndarray:
     """The first ``n`` points of a (scrambled) Sobol or Halton sequence in ``[0, 1)^n_dims``.
@@ -61,11 +63,6 @@ def from_unit(u: float, dist: BaseDistribution) -> Any:
     return int(round(x)) if is_int else float(x)
 
 
-def trial_seed(seed: int, number: int) -> int:
-    """The seed of trial ``number``'s TPE sampler."""
-    return int(np.random.SeedSequence([seed, number]).generate_state(1, dtype=np.uint32)[0])
-
-
 class QMCThenTPESampler(BaseSampler):
     """Point ``number`` of a seeded QMC sequence for the first ``qmc_trials`` trials, TPE afterwards.
 
@@ -91,7 +88,7 @@ class QMCThenTPESampler(BaseSampler):
 
     def _tpe_for(self, number: int) -> TPESampler:
         if number not in self._tpe:
-            self._tpe[number] = TPESampler(seed=trial_seed(self._seed, number), **self._tpe_kwargs)
+            self._tpe[number] = TPESampler(seed=derive_seed(self._seed, number), **self._tpe_kwargs)
         return self._tpe[number]
 
     def qmc_params(self, number: int) -> dict[str, Any]:

@@ -11,12 +11,12 @@ import pytest
 import torch
 from torch import Tensor
 
+from wat.eval_classifier import train_classifier
 from wat.models.classifier import (
     ActionClassifier,
     ClassifierFileError,
     classify,
     load_gt_statistics,
-    train_classifier,
 )
 
 OFFICIAL_DIMS = {  # dataset: (checkpoint, n_features, n_action, use_bn, dtype)

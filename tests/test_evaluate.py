@@ -53,7 +53,7 @@ def test_split(tmp_path: Path) -> MotionDataset:
                          actions=["a", "b"], t_his=5, max_len=30, transition_path=None, source="", config_key="")
 
 
-DS = {"max_len": 30, "min_len": 8, "sampler": {"padding": 10}, "stop": {"window": 3, "threshold": 1e-6}}
+DS = {"max_len": 30, "t_his": 5, "min_len": 8, "sampler": {"padding": 10}, "stop": {"window": 3, "threshold": 1e-6}}
 EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "exact", "seeds": [1, 2],
       "chain_steps": 3, "chain_histories_per_action": 1, "figure_samples": 2}
 
@@ -132,6 +132,6 @@ def test_paper_fid_reproduces_the_official_value() -> None:
 
     tr = load_gt_statistics(OFFICIAL / "grab" / "gt_features_train.npz")
     te = load_gt_statistics(OFFICIAL / "grab" / "gt_features_test.npz")
-    # official utils/fid.py on these two files (perf-baseline.md §5): 116.4589830151
+    # official utils/fid.py on these two files (docs/performance.md, "Official FID"): 116.4589830151
     assert frechet_distance(tr["mu"], tr["cov"], te["mu"], te["cov"]) == pytest.approx(116.4589830151, rel=1e-8)
     assert frechet_distance(tr["mu"], tr["cov"], tr["mu"], tr["cov"]) == pytest.approx(0.0, abs=1e-6)

@@ -79,7 +79,7 @@ def _random_pairs(rng: np.random.Generator, p: int, t1: int, t2: int, d: int, in
 
 
 # --------------------------------------------------------------------------------------------------
-# Stop criterion (eq. 8, wat-reference §5.2)
+# Stop criterion (eq. 8; docs/official-code.md, "Evaluation: stop criterion")
 # --------------------------------------------------------------------------------------------------
 
 

@@ -1,16 +1,16 @@
-"""The evaluation "classifier" network: the action classifier behind Acc and FID, and its GT statistics.
+"""The evaluation classifier behind Acc and FID, and the ground-truth feature statistics FID compares against.
 
 Two sources, chosen by the dataset config:
 
 * ``dataset.official_classifier`` set (the real datasets): the authors' checkpoint
   ``classifier_epochN.p`` and their GT statistics ``gt_features_{train,test}.npz`` are loaded from
-  that folder (``shared/wat-official/<dataset>`` by default, env ``WAT_OFFICIAL_DIR``), so a user with
-  the real data gets the paper's exact Acc/FID network.
-* otherwise (the embedded presets): a classifier of the official architecture is trained on the
-  ground-truth training motions, once per dataset fingerprint (hash of the data files and the
-  classifier settings) and cached under ``<output_dir>/classifiers/``; every run of that dataset
-  shares it. Its GT statistics are computed from the GT train / test motions with it, and its own test
-  accuracy is reported.
+  that folder (by default ``<paths.official_dir>/<dataset>``, environment ``WAT_OFFICIAL_DIR``), so a
+  user with the real data gets the paper's exact Acc/FID network.
+* otherwise (the embedded presets): a classifier of the official architecture
+  (:class:`wat.models.classifier.ActionClassifier`) is trained on the ground-truth training motions by
+  :func:`train_classifier`, once per dataset fingerprint (hash of the data files and the classifier
+  settings), and cached under ``<output_dir>/classifiers/``; every run of that dataset shares it. Its
+  GT statistics are computed from the GT train / test motions with it, and its own accuracy is reported.
 """
 
 from __future__ import annotations
@@ -18,20 +18,29 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
+from torch.nn import functional as F
+from tqdm import tqdm
 
 from wat.data.dataset import DataError, MotionDataset
+from wat.files import atomic_write
 from wat.metrics import accuracy, feature_statistics
-from wat.models.classifier import ActionClassifier, classify, load_gt_statistics, train_classifier
+from wat.models.classifier import ActionClassifier, classify, load_gt_statistics
+from wat.rng import derive_seed, torch_global_seed
+from wat.train import adam_with_schedule, check_finite
 
 log = logging.getLogger(__name__)
+
+BatchSampler = Callable[[np.random.Generator], tuple[Tensor, Tensor, Tensor]]
+"""``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``: one training batch of the classifier."""
 
 
 @dataclass
@@ -51,26 +60,81 @@ class EvalClassifier:
     info: dict[str, Any]
 
 
-def gt_motions(ds: MotionDataset, max_len: int) -> tuple[Tensor, Tensor, Tensor]:
-    """Every GT sequence of ``ds`` padded to ``max_len`` (last pose repeated), its last frame, its label."""
+def gt_motions(dataset: MotionDataset, max_len: int) -> tuple[Tensor, Tensor, Tensor]:
+    """Every GT sequence padded to ``max_len`` (last pose repeated) ``(N, max_len, D)``, its last frame ``(N,)``
+    and its label ``(N,)``."""
     motions, stops, labels = [], [], []
-    for ai, a in enumerate(ds.actions):
-        for s in ds.sequences[a]:
-            pad = np.concatenate([s, np.repeat(s[-1:], max_len - len(s), axis=0)])
-            motions.append(pad)
+    for ai, a in enumerate(dataset.actions):
+        for s in dataset.sequences[a]:
+            motions.append(np.concatenate([s, np.repeat(s[-1:], max_len - len(s), axis=0)]))
             stops.append(len(s) - 1)
             labels.append(ai)
     return torch.from_numpy(np.stack(motions)), torch.tensor(stops), torch.tensor(labels)
 
 
-def _gt_sampler(ds: MotionDataset, max_len: int, batch: int):
-    motion, stop, label = gt_motions(ds, max_len)
+def gt_batches(dataset: MotionDataset, max_len: int, batch: int) -> BatchSampler:
+    """Batches of ``batch`` GT motions drawn uniformly with replacement (the classifier's training data)."""
+    motion, stop, label = gt_motions(dataset, max_len)
 
     def sample(rng: np.random.Generator) -> tuple[Tensor, Tensor, Tensor]:
         idx = torch.from_numpy(rng.integers(len(label), size=batch))
         return motion[idx], stop[idx], label[idx]
 
     return sample
+
+
+def train_classifier(model: ActionClassifier, sample_batch: BatchSampler, *, epochs: int, epochs_fix: int,
+                     steps_per_epoch: int, lr: float, seed: int, progress: bool) -> list[float]:
+    """Train the classifier with cross-entropy (the trainer the official repository lacks).
+
+    The optimizer and schedule are the WAT trainer's (:func:`wat.train.adam_with_schedule`: Adam, constant
+    ``lr`` for ``epochs_fix`` epochs, then the official linear decay). Epoch ``e`` draws its batches from
+    ``np.random.default_rng([seed, e])`` and runs with torch's global generator seeded from
+    ``derive_seed(seed, e)`` (dropout), so a run is reproducible. Batches are cast to the model's dtype
+    and device. The model is left in eval mode.
+
+    Args:
+        model: the classifier, trained in place.
+        sample_batch: ``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``.
+        epochs: number of epochs.
+        epochs_fix: epochs at constant learning rate before the linear decay.
+        steps_per_epoch: optimizer steps per epoch.
+        lr: initial learning rate.
+        seed: seed of every generator used.
+        progress: show a tqdm bar (auto-disabled when not a terminal).
+
+    Returns:
+        Mean training loss of each epoch (``epochs`` floats).
+
+    Raises:
+        wat.train.NonFiniteLossError: the loss became NaN or Inf (names epoch and step).
+    """
+    if epochs < 1 or steps_per_epoch < 1 or not 0 <= epochs_fix <= epochs:
+        raise ValueError(f"need epochs >= 1, steps_per_epoch >= 1, 0 <= epochs_fix <= epochs; got {epochs}, "
+                         f"{steps_per_epoch}, {epochs_fix}")
+    w = model.c_out.weight
+    opt, sched = adam_with_schedule(model.parameters(), lr=lr, epochs=epochs, epochs_fix=epochs_fix)
+    losses: list[float] = []
+    model.train()
+    bar = tqdm(range(epochs), desc="classifier", unit="epoch", disable=None if progress else True, dynamic_ncols=True)
+    for epoch in bar:
+        rng = np.random.default_rng([seed, epoch])
+        total = 0.0
+        with torch_global_seed(derive_seed(seed, epoch)):
+            for step in range(steps_per_epoch):
+                motion, stop, label = sample_batch(rng)
+                logits = model(motion.to(device=w.device, dtype=w.dtype), stop.to(device=w.device))
+                loss = F.cross_entropy(logits, label.to(device=w.device, dtype=torch.long))
+                check_finite(loss, epoch, step)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                total += float(loss.detach())
+        sched.step()
+        losses.append(total / steps_per_epoch)
+        bar.set_postfix(loss=f"{losses[-1]:.4g}")
+    model.eval()
+    return losses
 
 
 def fingerprint(train: MotionDataset, test: MotionDataset, settings: Mapping[str, Any]) -> str:
@@ -81,62 +145,76 @@ def fingerprint(train: MotionDataset, test: MotionDataset, settings: Mapping[str
     return h.hexdigest()[:12]
 
 
-def _stats(model: ActionClassifier, ds: MotionDataset, max_len: int, centered: bool, batch: int) -> dict[str, Any]:
-    motion, stop, label = gt_motions(ds, max_len)
-    feats, logits = classify(model, motion.to(next(model.parameters()).dtype), stop, batch)
-    mu, sigma = feature_statistics(feats, centered=centered)
-    return {"mu": mu, "sigma": sigma, "accuracy": 100.0 * accuracy(logits, label)}
+def _gt_features(model: ActionClassifier, dataset: MotionDataset, max_len: int) -> tuple[Tensor, float]:
+    """Features ``(N, F)`` of every GT motion of ``dataset`` and the classifier's accuracy on them (%)."""
+    motion, stop, label = gt_motions(dataset, max_len)
+    feats, logits = classify(model, motion.to(next(model.parameters()).dtype), stop, 256)
+    return feats, 100.0 * accuracy(logits, label)
 
 
-def load_eval_classifier(ds_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                    centered: bool, tracker: Any) -> EvalClassifier:
-    """The classifier and GT statistics for this dataset (see the module docstring)."""
-    c = ds_cfg["classifier"]
-    off = ds_cfg.get("official_classifier")
-    if off:
-        folder = Path(str(off)).expanduser().resolve()
-        ckpts = sorted(folder.glob("classifier_epoch*.p"))
-        if not ckpts:
-            raise DataError(f"{folder}: no classifier_epoch*.p (the official WAT classifier); set "
-                            "dataset.official_classifier or WAT_OFFICIAL_DIR")
-        model = ActionClassifier.from_wat_checkpoint(ckpts[-1])
-        gt = {}
-        for split in ("train", "test"):
-            g = load_gt_statistics(folder / f"gt_features_{split}.npz")
-            gt[split] = (g["mu"], g["cov"]) if not centered else feature_statistics(g["feats"], centered=True)
-        return EvalClassifier(model, gt, centered, {"source": str(ckpts[-1])})
-    max_len = int(ds_cfg["max_len"])
-    fp = fingerprint(train, test, c)
-    folder = Path(output_dir) / "classifiers" / f"{ds_cfg['name']}-{fp}"
+def _load_official(folder: Path, centered: bool) -> EvalClassifier:
+    """The authors' classifier and GT statistics from ``folder``."""
+    ckpts = sorted(folder.glob("classifier_epoch*.p"))
+    if not ckpts:
+        raise DataError(f"{folder}: no classifier_epoch*.p (the official WAT classifier); set "
+                        "dataset.official_classifier or WAT_OFFICIAL_DIR")
+    model = ActionClassifier.from_wat_checkpoint(ckpts[-1])
+    gt = {}
+    for split in ("train", "test"):
+        g = load_gt_statistics(folder / f"gt_features_{split}.npz")
+        gt[split] = (g["mu"], g["cov"]) if not centered else feature_statistics(g["feats"], centered=True)
+    return EvalClassifier(model, gt, centered, {"source": str(ckpts[-1])})
+
+
+def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
+                         centered: bool, tracker: Any) -> EvalClassifier:
+    """The classifier and GT statistics for this dataset (see the module docstring).
+
+    Args:
+        data_cfg: the resolved ``dataset`` config node (``classifier`` settings, ``official_classifier``).
+        train: the training split (the classifier's training data and the ``FID_tr`` reference).
+        test: the test split (the ``FID_te`` reference).
+        output_dir: where trained classifiers are cached (``paths.output_dir``).
+        centered: FID mode (see :class:`EvalClassifier`).
+        tracker: receives the classifier's own accuracies.
+    """
+    if data_cfg.get("official_classifier"):
+        return _load_official(Path(str(data_cfg["official_classifier"])).expanduser().resolve(), centered)
+    settings = data_cfg["classifier"]
+    max_len = int(data_cfg["max_len"])
+    fp = fingerprint(train, test, settings)
+    folder = Path(output_dir) / "classifiers" / f"{data_cfg['name']}-{fp}"
     ck = folder / "classifier.pt"
-    torch.manual_seed(int(c["seed"]))  # initialisation of a classifier that is trained below
-    model = ActionClassifier(n_features=train.n_features, n_action=len(train.actions), nh_rnn=int(c["nh_rnn"]),
-                             nh_mlp=list(c["nh_mlp"]), use_bn=bool(c["use_bn"]), dropout=float(c["dropout"]))
+    with torch_global_seed(int(settings["seed"])):  # the initialisation of a classifier trained below
+        model = ActionClassifier(n_features=train.n_features, n_action=len(train.actions),
+                                 nh_rnn=int(settings["nh_rnn"]), nh_mlp=list(settings["nh_mlp"]),
+                                 use_bn=bool(settings["use_bn"]), dropout=float(settings["dropout"]))
+    feats: dict[str, Tensor] = {}
     if ck.exists():
         state = torch.load(ck, map_location="cpu", weights_only=False)
         model.load_state_dict(state["model"])
+        model.eval()
         info = state["info"]
         log.info("classifier %s (cached; its test accuracy %.1f %%)", ck, info["test_accuracy"])
     else:
         folder.mkdir(parents=True, exist_ok=True)
-        log.info("training the evaluation classifier for %s (cached afterwards in %s)", ds_cfg["name"], folder)
-        losses = train_classifier(model, _gt_sampler(train, max_len, int(c["batch_size"])), epochs=int(c["epochs"]),
-                                  epochs_fix=int(c["epochs_fix"]), steps_per_epoch=int(c["steps_per_epoch"]),
-                                  lr=float(c["lr"]), seed=int(c["seed"]), progress=False)
-        model.eval()
-        info = {"dataset": ds_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
-                "train_accuracy": _stats(model, train, max_len, False, 256)["accuracy"],
-                "test_accuracy": _stats(model, test, max_len, False, 256)["accuracy"]}
-        tmp = ck.with_suffix(".tmp")
-        torch.save({"model": model.state_dict(), "info": info, "settings": dict(c)}, tmp)
-        tmp.replace(ck)
+        log.info("training the evaluation classifier for %s (cached afterwards in %s)", data_cfg["name"], folder)
+        losses = train_classifier(model, gt_batches(train, max_len, int(settings["batch_size"])),
+                                  epochs=int(settings["epochs"]), epochs_fix=int(settings["epochs_fix"]),
+                                  steps_per_epoch=int(settings["steps_per_epoch"]), lr=float(settings["lr"]),
+                                  seed=int(settings["seed"]), progress=False)
+        acc = {}
+        for split, d in (("train", train), ("test", test)):
+            feats[split], acc[split] = _gt_features(model, d, max_len)
+        info = {"dataset": data_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
+                "train_accuracy": acc["train"], "test_accuracy": acc["test"]}
+        atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info, "settings": dict(settings)}))
         (folder / "info.json").write_text(json.dumps(info, indent=1))
         log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
                  info["test_accuracy"])
-    model.eval()
     gt = {}
     for split, d in (("train", train), ("test", test)):
-        s = _stats(model, d, max_len, centered, 256)
-        gt[split] = (s["mu"], s["sigma"])
+        f = feats[split] if split in feats else _gt_features(model, d, max_len)[0]
+        gt[split] = feature_statistics(f, centered=centered)
     tracker.log_metrics({"classifier_test_acc": info["test_accuracy"], "classifier_train_acc": info["train_accuracy"]})
     return EvalClassifier(model, gt, centered, {"source": str(ck), **info})

@@ -1,8 +1,8 @@
 """Evaluation: sample futures for test histories, stop them (eq. 8), score them (eq. 10–12).
 
-Protocol per evaluation seed (official structure, ``wat-reference.md`` §5.1): for every action, draw
-``histories_per_action`` test histories (random start in the first 10 % as in training), condition
-each on **every** action label and draw ``k`` futures from the learned prior over the full horizon.
+Protocol per evaluation seed (the official structure: ``docs/official-code.md``, "Evaluation protocol"):
+for every action, draw ``histories_per_action`` test histories (random start in the first 10 % as in
+training), condition each on **every** action label and draw ``k`` futures from the learned prior over the full horizon.
 Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshold of the dataset,
 ``min_len`` counted with the history). Metrics, averaged over (history, label) groups:
 
@@ -38,6 +38,8 @@ import numpy as np
 import torch
 
 from wat.data.dataset import MotionDataset
+from wat.data.loading import horizon as prediction_horizon
+from wat.data.training_sampler import history_start
 from wat.eval_classifier import EvalClassifier
 from wat.metrics import (
     ade,
@@ -57,23 +59,23 @@ StopFn = Callable[[torch.Tensor, torch.Tensor, torch.Generator], torch.Tensor]
 """A method's own stop strategy: ``(motion (N, T, D), action (N,), generator) -> stop frame (N,)``."""
 
 
-def _stops(full: torch.Tensor, action: torch.Tensor, ds: Mapping[str, Any], stop_fn: StopFn | None,
+def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any], stop_fn: StopFn | None,
            gen: torch.Generator) -> torch.Tensor:
     """Stop frames on the full timeline: the method's strategy if it has one, else eq. 8."""
     if stop_fn is not None:
         return stop_fn(full, action, gen)
-    return stop_frames(full, int(ds["stop"]["window"]), float(ds["stop"]["threshold"]), int(ds["min_len"]))
+    stop = data_cfg["stop"]
+    return stop_frames(full, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"]))
 
 
-def draw_histories(ds: MotionDataset, per_action: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
+def draw_histories(dataset: MotionDataset, per_action: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
     """``per_action`` (action index, sequence from its start frame) draws per action, official random start."""
     out = []
-    for ai, a in enumerate(ds.actions):
-        seqs = ds.sequences[a]
+    for ai, a in enumerate(dataset.actions):
+        seqs = dataset.sequences[a]
         for _ in range(per_action):
             s = seqs[int(rng.integers(len(seqs)))]
-            start = int(rng.integers(len(s) // 10 - ds.t_his)) if len(s) // 10 > ds.t_his else 0
-            out.append((ai, s[start:]))
+            out.append((ai, s[history_start(len(s), dataset.t_his, rng):]))
     return out
 
 
@@ -87,8 +89,8 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
 
 
 @torch.no_grad()
-def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                  dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
+                  seed: int, dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
                   ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """All metrics for one evaluation seed (see the module docstring).
 
@@ -100,16 +102,15 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
-    t_his, n_act, k = test.t_his, len(test.actions), int(ev["k"])
-    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
-    div_frames = int(ds["max_len"]) - t_his
-    hist = draw_histories(test, int(ev["histories_per_action"]), rng)
-    acc: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
+    t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
+    horizon, div_frames = prediction_horizon(data_cfg), int(data_cfg["max_len"]) - t_his
+    hist = draw_histories(test_set, int(eval_cfg["histories_per_action"]), rng)
+    per_group: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
     group_lens: list[torch.Tensor] = []
     feats: list[torch.Tensor] = []
     hits: list[torch.Tensor] = []
     model.eval()
-    bh = int(ev["batch_histories"])
+    bh = int(eval_cfg["batch_histories"])
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
         x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(dtype)  # (b, t_his, D)
@@ -118,27 +119,27 @@ def evaluate_seed(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], 
         labels = torch.arange(n_act).repeat(b)  # (b*A,)
         y = model.sample(xr, labels, k, horizon, gen)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
-        stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), ds, stop_fn, stop_gen)
+        stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
-        acc["div"] += diversity(y[:, :, :div_frames]).tolist()
-        acc["div_w"] += diversity_dtw(y, lens, backend=str(ev["dtw_backend"])).tolist()
+        per_group["div"] += diversity(y[:, :, :div_frames]).tolist()
+        per_group["div_w"] += diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])).tolist()
         if classifier is not None:
             f, ok = _perceive(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
         group_lens.append(lens)
-        acc["pred_len"] += lens.float().mean(1).tolist()
-        acc["stopped"] += (lens < horizon).float().mean(1).tolist()
+        per_group["pred_len"] += lens.float().mean(1).tolist()
+        per_group["stopped"] += (lens < horizon).float().mean(1).tolist()
         gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
         gt_pad, gt_len = gt_futures(chunk, t_his, dtype)
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
-        acc["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
-        acc["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
-    out = {m: float(np.mean(v)) for m, v in acc.items()}
+        per_group["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
+        per_group["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
+    out = {m: float(np.mean(v)) for m, v in per_group.items()}
     if classifier is not None:
         out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
     groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).numpy(),
-              **{m: np.asarray(acc[m]) for m in ("div", "div_w", "ade", "ade_w")}}
+              **{m: np.asarray(per_group[m]) for m in ("div", "div_w", "ade", "ade_w")}}
     return out, groups
 
 
@@ -157,7 +158,7 @@ def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Ten
             "fid_te": frechet_distance(mu, sigma, *p.gt["test"])}
 
 
-def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, ds: Mapping[str, Any],
+def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, data_cfg: Mapping[str, Any],
                 stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One step of a label-sequence recursion for ``N`` chains with histories ``cur`` (N, t_his, D).
@@ -172,23 +173,23 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
     t_his = cur.shape[1]
     y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
     full = torch.cat([cur, y], dim=1)
-    stop = _stops(full, lab, ds, stop_fn, stop_gen)
+    stop = _stops(full, lab, data_cfg, stop_fn, stop_gen)
     idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (N, t_his) frames up to the stop
     return y, full, stop, torch.gather(full, 1, idx[:, :, None].expand(-1, -1, full.shape[-1]))
 
 
 @torch.no_grad()
-def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], seed: int,
-                    dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
+                    seed: int, dtype: torch.dtype, classifier: EvalClassifier | None,
+                    stop_fn: StopFn | None = None
                     ) -> dict[str, float]:
     """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
     rng = np.random.default_rng([seed, 4])
     gen = torch.Generator().manual_seed(seed + 4)
     stop_gen = torch.Generator().manual_seed(seed + 5)
-    t_his, n_act, k, steps = test.t_his, len(test.actions), int(ev["k"]), int(ev["chain_steps"])
-    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
-    div_frames = int(ds["max_len"]) - t_his
-    hist = draw_histories(test, int(ev["chain_histories_per_action"]), rng)
+    t_his, n_act, k, steps = test_set.t_his, len(test_set.actions), int(eval_cfg["k"]), int(eval_cfg["chain_steps"])
+    horizon, div_frames = prediction_horizon(data_cfg), int(data_cfg["max_len"]) - t_his
+    hist = draw_histories(test_set, int(eval_cfg["chain_histories_per_action"]), rng)
     x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(dtype)  # (B, t_his, D)
     b = len(hist)
     labels = torch.from_numpy(rng.integers(n_act, size=(b, steps)))  # (B, S) random label sequences
@@ -197,11 +198,11 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
     model.eval()
     for s in range(steps):
         lab = labels[:, s].repeat_interleave(k)  # (B*K,)
-        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, ds, stop_fn, gen, stop_gen)
+        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
         lens = stop_lengths(stop, t_his).view(b, k)
         yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
-               "div_w": float(diversity_dtw(yk, lens, backend=str(ev["dtw_backend"])).mean()),
+               "div_w": float(diversity_dtw(yk, lens, backend=str(eval_cfg["dtw_backend"])).mean()),
                "pred_len": float(lens.float().mean())}
         if classifier is not None:
             f, ok = _perceive(classifier, full, stop, lab)
@@ -211,10 +212,10 @@ def evaluate_chains(model: Predictor, test: MotionDataset, ev: Mapping[str, Any]
     return out
 
 
-def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any],
+def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
              dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
              ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """Metrics as mean and std over ``ev['seeds']``, plus each seed's value (``<name>_seed<s>``).
+    """Metrics as mean and std over ``eval_cfg['seeds']``, plus each seed's value (``<name>_seed<s>``).
 
     ``stop_fn`` replaces the variance stop for methods whose samples it does not suit (Action2Motion).
 
@@ -223,11 +224,11 @@ def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: M
         seed concatenated, with ``seed`` (G,) and ``ade_seed`` (B,) saying which seed each row is from.
     """
     per_seed, groups = {}, []
-    for s in ev["seeds"]:
-        per_seed[s], g = evaluate_seed(model, test, ev, ds, int(s), dtype, classifier, stop_fn)
+    for s in eval_cfg["seeds"]:
+        per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn)
         groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
-        if int(ev["chain_steps"]) > 0:
-            per_seed[s].update(evaluate_chains(model, test, ev, ds, int(s), dtype, classifier, stop_fn))
+        if int(eval_cfg["chain_steps"]) > 0:
+            per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
         mean, std = mean_std([v[m] for v in per_seed.values()])
@@ -238,12 +239,12 @@ def evaluate(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: M
 
 
 @torch.no_grad()
-def showcase(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: Mapping[str, Any], dtype: torch.dtype,
-             stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
+def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
+             dtype: torch.dtype, stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
     """A few samples from one fixed test history, for the qualitative figures (Fig. 1, 4, 5).
 
-    The history is drawn with ``ev['seeds'][0]`` only, so every method evaluated on the same test
-    split gets the same one. With ``n = ev['figure_samples']`` (a method with a fixed K: its K),
+    The history is drawn with ``eval_cfg['seeds'][0]`` only, so every method evaluated on the same test
+    split gets the same one. With ``n = eval_cfg['figure_samples']`` (a method with a fixed K: its K),
     ``A`` labels, horizon ``H``:
 
     Returns:
@@ -252,28 +253,28 @@ def showcase(model: Predictor, test: MotionDataset, ev: Mapping[str, Any], ds: M
         ``S = chain_steps`` label sequence, ``chain`` (S, n, H, D) each step's prediction and
         ``chain_lengths`` (S, n) (chain ``i`` continues from its own stop, as in Table 4).
     """
-    seed = int(ev["seeds"][0])
+    seed = int(eval_cfg["seeds"][0])
     rng = np.random.default_rng([seed, 7])
     gen = torch.Generator().manual_seed(seed + 7)
     stop_gen = torch.Generator().manual_seed(seed + 8)
-    t_his, n_act, n = test.t_his, len(test.actions), model.fixed_k or int(ev["figure_samples"])
-    horizon = int(ds["max_len"]) - t_his + int(ds["sampler"]["padding"])
-    hist = draw_histories(test, 1, rng)
+    t_his, n_act, n = test_set.t_his, len(test_set.actions), model.fixed_k or int(eval_cfg["figure_samples"])
+    horizon = prediction_horizon(data_cfg)
+    hist = draw_histories(test_set, 1, rng)
     ai, seq = hist[int(rng.integers(len(hist)))]
     x = torch.from_numpy(seq[:t_his]).to(dtype)[None]  # (1, t_his, D)
     model.eval()
     labels = torch.arange(n_act)
     y = model.sample(x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
     full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
-    lens = stop_lengths(_stops(full, labels.repeat_interleave(n), ds, stop_fn, stop_gen), t_his).view(n_act, n)
+    lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
     out = {"history": x[0].numpy(), "history_action": np.asarray(ai), "samples": y.numpy(), "lengths": lens.numpy()}
-    steps = int(ev["chain_steps"])
+    steps = int(eval_cfg["chain_steps"])
     chain_labels = rng.integers(n_act, size=steps)
     cur = x.expand(n, -1, -1)
     ys, ls = [], []
     for s in range(steps):
         lab = torch.full((n,), int(chain_labels[s]))
-        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, ds, stop_fn, gen, stop_gen)
+        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
         ys.append(yc)
         ls.append(stop_lengths(stop, t_his))
     d = x.shape[-1]

@@ -1,8 +1,8 @@
-"""WAT training-loss terms (paper §3.1–3.3, eq. 2–7), as pure named functions.
+"""WAT training-loss terms (paper Sec. 3.1–3.3, eq. 2–7), as pure named functions.
 
 Every function takes batch-first tensors (motion ``(B, T, D)``, see ``wat.types``) and returns either a
 scalar or a per-row vector; nothing here holds state or reads a config.  The WAT objective of the official
-code (reference spec §4.1) is assembled by the caller as::
+code (``docs/official-code.md``, "Losses") is assembled by the caller as::
 
     weighted_sum(
         {"rec": reconstruction(pred, target, mask, reduction),
@@ -67,7 +67,7 @@ def _check_motion(name: str, x: Tensor) -> None:
 
 
 def dct_matrix(n: int, dtype: torch.dtype = torch.float64, device=None) -> Tensor:
-    """Orthonormal DCT-II matrix (the official ``get_dct_matrix``; paper §3.2, eq. 4).
+    """Orthonormal DCT-II matrix (the official ``get_dct_matrix``; paper Sec. 3.2, eq. 4).
 
     ``D[k, i] = w_k cos(pi (i + 1/2) k / n)`` with ``w_0 = sqrt(1/n)`` and ``w_k = sqrt(2/n)`` for ``k >= 1``.
     Row ``k`` is the ``k``-th (increasing-frequency) basis vector, so ``D @ z`` gives the DCT coefficients of

@@ -1,8 +1,10 @@
 """Entry point: ``python -m wat.run [overrides]`` (Hydra, configs in ``conf/``).
 
-``run(cfg)`` composes nothing itself: it builds the dataset, the method (Hydra ``_target_``), the
-trainer and the tracker, trains, evaluates, logs and returns a flat dict of numbers (the sweep
-objective). ``main`` is the thin Hydra shim; ``-m group=all`` sweeps every option of a group.
+``run(cfg)`` is the pipeline and composes nothing itself: :func:`prepare` the config, :func:`load_data`,
+build the method (Hydra ``_target_``) and the :class:`~wat.train.Trainer`, train, evaluate
+(:mod:`wat.evaluate` with the classifier of :mod:`wat.eval_classifier`), log to the tracker, and
+:func:`mark_finished`; it returns a flat dict of numbers (the sweep objective). ``main`` is the thin
+Hydra shim; ``-m group=all`` sweeps every option of a group.
 """
 
 from __future__ import annotations
@@ -13,21 +15,24 @@ import logging
 import subprocess
 import sys
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import hydra
 import numpy as np
-import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers
 from wat.data.dataset import DataError, MotionDataset
 from wat.data.loading import load_split, make_sampler, split_paths
+from wat.data.training_sampler import TrainingSampler
 from wat.eval_classifier import load_eval_classifier
 from wat.evaluate import evaluate, showcase
-from wat.tracking import MLflowTracker, NullTracker, flatten, tracking_uri
+from wat.files import atomic_write
+from wat.rng import torch_global_seed
+from wat.tracking import MLflowTracker, NullTracker, Tracker, flatten, tracking_uri
 from wat.train import EpochCallback, NonFiniteLossError, Trainer
 
 log = logging.getLogger("wat.run")
@@ -62,6 +67,36 @@ def _cli_overrides() -> list[str]:
     return list(HydraConfig.get().overrides.task)
 
 
+@dataclass
+class RunData:
+    """The data of one run: both splits, the training sampler and the validation-loss sampler."""
+
+    train: MotionDataset
+    test: MotionDataset
+    sampler: TrainingSampler
+    val_sampler: TrainingSampler
+
+
+def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
+    """Load both splits of ``data_cfg`` (generating the embedded dataset if needed) and build the samplers.
+
+    Transitions are loaded whenever the dataset has them (Table 1 counts them); only gt-transi trains
+    on them. The validation-loss sampler draws from the test split without gt transitions, at the
+    training sampler's ``step``.
+    """
+    tr_file = split_paths(data_cfg, data_dir)["train"][1]
+    with_tr = bool(data_cfg["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
+    train = load_split(data_cfg, data_dir, "train", with_transitions=with_tr)
+    test = load_split(data_cfg, data_dir, "test", with_transitions=False)
+    if train.n_features != data_cfg["n_features"]:
+        raise DataError(f"{train.path}: models {train.n_features} dims but dataset.n_features is "
+                        f"{data_cfg['n_features']}; fix dataset.n_features or dataset.feature_index")
+    sampler = make_sampler(train, data_cfg)
+    val_sampler = make_sampler(test, {**data_cfg, "sampler": {**data_cfg["sampler"], "gt_transi": False,
+                                                              "step": sampler.step}})
+    return RunData(train, test, sampler, val_sampler)
+
+
 def dataset_statistics(train: MotionDataset, test: MotionDataset) -> dict[str, float]:
     """Table-1 numbers of the run's data: length range (frames), sequences per split, transitions, actions."""
     lengths = np.concatenate([*train.lengths().values(), *test.lengths().values()])
@@ -76,10 +111,7 @@ def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.n
     arrays = {**{f"groups_{k}": v for k, v in groups.items()},
               **{f"show_{k}": v.astype(np.float32) if v.dtype.kind == "f" else v for k, v in show.items()},
               "actions": np.asarray(test.actions), "t_his": np.asarray(test.t_his)}
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
-    return path
+    return atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
@@ -102,12 +134,36 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
     return cfg, resolved, config_hash(resolved)
 
 
+def make_tags(cfg: DictConfig, chash: str, extra: Mapping[str, str] | None) -> dict[str, str]:
+    """The MLflow tags every run carries (what ``reports`` selects runs by), plus ``extra``."""
+    return {"dataset": cfg.dataset.name, "method": cfg.method.name, "backbone": cfg.backbone.name,
+            "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
+            "overrides": " ".join(_cli_overrides())[:5000], **{k: str(v) for k, v in (extra or {}).items()}}
+
+
+def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_run_id: str | None,
+                 killed_by: tuple[type[BaseException], ...]) -> Tracker:
+    """The run's tracker: an MLflow run in ``tracking.uri`` (``tracking.enabled``), else a no-op one."""
+    tr = resolved["tracking"]
+    if not tr["enabled"]:
+        return NullTracker()
+    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    return MLflowTracker(uri=tr["uri"], experiment=tr["experiment"], run_name=name, tags=tags,
+                         parent_run_id=parent_run_id, killed_by=killed_by)
+
+
+def mark_finished(rdir: Path, metrics: Mapping[str, float]) -> None:
+    """Write ``metrics.json`` atomically: from then on the run directory counts as finished."""
+    atomic_write(rdir / "metrics.json", lambda f: f.write_text(json.dumps(dict(metrics), indent=1)))
+
+
 def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
         parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> dict[str, float]:
     """Train and evaluate one configuration; return its final metrics.
 
-    A run whose directory already holds ``metrics.json`` (same config hash) is not retrained: its
-    metrics are returned. An interrupted run resumes from its last checkpoint.
+    The pipeline: prepare the config -> load the data -> build the method -> train -> evaluate ->
+    log -> mark finished. A run whose directory already holds ``metrics.json`` (same config hash) is
+    not retrained: its metrics are returned. An interrupted run resumes from its last checkpoint.
 
     Args:
         cfg: the composed config (``python -m wat.run``'s, or Hydra's compose API's).
@@ -118,64 +174,42 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
             trial); the exception still propagates.
     """
     cfg, resolved, chash = prepare(cfg)
-    paths = resolved["paths"]
+    paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
-    done = rdir / "metrics.json"
-    if done.exists():
-        metrics = json.loads(done.read_text())
+    if (rdir / "metrics.json").exists():
         log.info("already finished: %s (config %s); not retrained", rdir, chash)
-        return metrics
-    ev = resolved["eval"]
-    if ev["fid_mode"] not in ("paper", "standard"):  # checked before any work is done
-        raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {ev['fid_mode']!r}")
-    ds = resolved["dataset"]
-    tr_file = split_paths(ds, paths["data_dir"])["train"][1]
-    # transitions are loaded whenever the dataset has them (Table 1 counts them); only gt-transi trains on them
-    with_tr = bool(ds["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
-    train_ds = load_split(ds, paths["data_dir"], "train", with_transitions=with_tr)
-    test_ds = load_split(ds, paths["data_dir"], "test", with_transitions=False)
-    if train_ds.n_features != ds["n_features"]:
-        raise DataError(f"{train_ds.path}: models {train_ds.n_features} dims but dataset.n_features is "
-                        f"{ds['n_features']}; fix dataset.n_features or dataset.feature_index")
-    sampler = make_sampler(train_ds, ds)
-    val_sampler = make_sampler(test_ds, {**ds, "sampler": {**ds["sampler"], "gt_transi": False,
-                                                          "step": sampler.step}})
-    torch.manual_seed(int(cfg.seed))  # the one global seeding: parameter initialisation
-    model = instantiate(cfg.method.model)
+        return json.loads((rdir / "metrics.json").read_text())
+    if eval_cfg["fid_mode"] not in ("paper", "standard"):  # checked before any work is done
+        raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {eval_cfg['fid_mode']!r}")
+    data = load_data(data_cfg, paths["data_dir"])
+    with torch_global_seed(int(cfg.seed)):  # parameter initialisation draws from torch's global generator
+        model = instantiate(cfg.method.model)
     trainer = Trainer(**resolved["trainer"])
-    tags = {"dataset": ds["name"], "method": cfg.method.name, "backbone": cfg.backbone.name,
-            "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
-            "overrides": " ".join(_cli_overrides())[:5000], **{k: str(v) for k, v in (tags or {}).items()}}
-    meta = {"config": resolved, "config_hash": chash, "git_sha": tags["git_sha"], "step": sampler.step,
-            "horizon": sampler.horizon, "train_sequences": len(train_ds), "test_sequences": len(test_ds)}
-    tr = resolved["tracking"]
-    tracker: NullTracker | MLflowTracker = NullTracker()
-    if tr["enabled"]:
-        tracker = MLflowTracker(uri=tr["uri"], experiment=tr["experiment"],
-                                run_name=f"{ds['name']}/{cfg.method.name}-{cfg.backbone.name}/{cfg.ablation.name}"
-                                f"/seed{cfg.seed}", tags=tags, parent_run_id=parent_run_id, killed_by=killed_by)
+    run_tags = make_tags(cfg, chash, tags)
+    meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
+            "horizon": data.sampler.horizon, "train_sequences": len(data.train), "test_sequences": len(data.test)}
     n_params = sum(p.numel() for p in model.parameters())
-    log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, tags, n_params, sampler.horizon, sampler.step)
+    log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, run_tags, n_params, data.sampler.horizon,
+             data.sampler.step)
     log.info("run directory %s", rdir)
-    with tracker as t:
-        if tr["enabled"]:
-            log.info("MLflow run %s in %s", t.run_id, tr["uri"])
-        t.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
-        t.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        fit = trainer.fit(model, sampler, seed=int(cfg.seed), run_dir=rdir, tracker=t, meta=meta,
-                          val_sampler=val_sampler, callbacks=callbacks)
-        classifier = load_eval_classifier(ds, train_ds, test_ds, paths["output_dir"], ev["fid_mode"] == "standard", t)
-        stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=train_ds)
-        scores, groups = evaluate(model, test_ds, ev, ds, trainer.dtype, classifier, stop_fn)
-        scores = {"params": float(n_params), **scores, **dataset_statistics(train_ds, test_ds)}
-        t.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
+    with open_tracker(resolved, run_tags, parent_run_id, killed_by) as tracker:
+        if tracker.run_id is not None:
+            log.info("MLflow run %s in %s", tracker.run_id, resolved["tracking"]["uri"])
+        tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
+        tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+        fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
+                          val_sampler=data.val_sampler, callbacks=callbacks)
+        classifier = load_eval_classifier(data_cfg, data.train, data.test, paths["output_dir"],
+                                          eval_cfg["fid_mode"] == "standard", tracker)
+        stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+        scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn)
+        scores = {"params": float(n_params), **scores, **dataset_statistics(data.train, data.test)}
+        tracker.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
-        t.log_artifact(rdir / "last.pt")
-        t.log_artifact(save_samples(rdir / SAMPLES, groups, showcase(model, test_ds, ev, ds, trainer.dtype, stop_fn),
-                                    test_ds))
-        tmp = done.with_suffix(".tmp")
-        tmp.write_text(json.dumps(metrics, indent=1))
-        tmp.replace(done)  # marks the run finished (atomically)
+        tracker.log_artifact(rdir / "last.pt")
+        show = showcase(model, data.test, eval_cfg, data_cfg, trainer.dtype, stop_fn)
+        tracker.log_artifact(save_samples(rdir / SAMPLES, groups, show, data.test))
+        mark_finished(rdir, metrics)
     log.info("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
     return metrics
 

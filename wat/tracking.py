@@ -164,11 +164,6 @@ class MLflowTracker:
     def log_artifact(self, path: str | Path) -> None:  # noqa: D102
         self._client.log_artifact(self.run_id, str(path))
 
-    def set_tags(self, tags: Mapping[str, str]) -> None:
-        """Add tags to the run."""
-        for k, v in tags.items():
-            self._client.set_tag(self.run_id, k, v)
-
 
 class MultirunParentCallback(Callback):
     """Hydra callback: one MLflow parent run per multirun, every job nested under it.

@@ -1,23 +1,27 @@
 """The generic trainer: knows a ``Predictor`` and a sampler, never which method it trains.
 
-* Adam with the official schedule: constant lr for ``epochs_fix`` epochs, then linear decay
-  ``lr(e) = lr0 * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))``.
+* Adam with the official schedule (:func:`adam_with_schedule`): constant lr for ``epochs_fix``
+  epochs, then linear decay ``lr(e) = lr0 * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))``.
 * Gradient clipping *before* the optimizer step (the official GRAB/NTU script clips after it, a no-op).
 * float32 by default, float64 as an option.
 * Randomness: each epoch derives its own ``numpy`` generator (batches) and ``torch`` generator
-  (reparameterisation noise) from ``(seed, epoch)``, and seeds torch's global generator from the same
-  pair for dropout. So resuming at an epoch boundary replays exactly what an uninterrupted run does.
+  (reparameterisation noise) from ``(seed, epoch)``, and runs with torch's global generator seeded
+  from the same pair for dropout (:func:`wat.rng.torch_global_seed`). So resuming at an epoch
+  boundary replays exactly what an uninterrupted run does.
 * Checkpoints every ``checkpoint_every`` epochs and at the end, written atomically; re-running the
   same run directory resumes from the last one and ends with bitwise-identical weights on CPU.
 * A non-finite loss stops training with :class:`NonFiniteLossError` naming the epoch and step.
+
+The evaluation classifier's training loop (:func:`wat.eval_classifier.train_classifier`) reuses
+:func:`adam_with_schedule` and :func:`check_finite`.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +30,9 @@ import torch
 from tqdm import tqdm
 
 from wat.data.training_sampler import TrainingSampler
+from wat.files import atomic_write
 from wat.models.predictor import Predictor
+from wat.rng import derive_seed, torch_global_seed
 from wat.tracking import Tracker
 
 log = logging.getLogger(__name__)
@@ -44,16 +50,18 @@ def lr_factor(epoch: int, epochs: int, epochs_fix: int) -> float:
     return 1.0 - max(0, epoch - epochs_fix) / float(epochs - epochs_fix + 1)
 
 
-def epoch_seed(seed: int, epoch: int) -> int:
-    """The integer seed of one epoch's generators."""
-    return int(np.random.SeedSequence([seed, epoch]).generate_state(1, dtype=np.uint32)[0])
+def adam_with_schedule(params: Iterable[torch.nn.Parameter], *, lr: float, epochs: int, epochs_fix: int
+                       ) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.LambdaLR]:
+    """Adam (default betas, no weight decay) and the :func:`lr_factor` schedule, stepped once per epoch."""
+    opt = torch.optim.Adam(params, lr=lr)
+    return opt, torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, epochs, epochs_fix))
 
 
-def save_atomic(obj: Any, path: Path) -> None:
-    """``torch.save`` to a temporary file, then rename (never a half-written checkpoint)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
+def check_finite(loss: torch.Tensor, epoch: int, step: int, terms: Mapping[str, torch.Tensor] | None = None) -> None:
+    """Raise :class:`NonFiniteLossError` naming the epoch, the step (and the loss terms) if ``loss`` is NaN/Inf."""
+    if not torch.isfinite(loss):
+        detail = "" if terms is None else f" (terms: { {k: float(v) for k, v in terms.items()} })"
+        raise NonFiniteLossError(f"non-finite loss {float(loss.detach())} at epoch {epoch}, step {step}{detail}")
 
 
 class Trainer:
@@ -96,9 +104,42 @@ class Trainer:
 
     def _state(self, model: Predictor, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                history: list[dict[str, float]], meta: Mapping[str, Any]) -> dict[str, Any]:
+        # no generator state: epoch e's generators are derived from (seed, e) when it starts
         return {"model": model.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
-                "epoch": epoch, "history": history, "meta": dict(meta),
-                "rng": {"torch": torch.get_rng_state(), "epoch_seed_next": epoch}}
+                "epoch": epoch, "history": history, "meta": dict(meta)}
+
+    def _train_epoch(self, model: Predictor, opt: torch.optim.Optimizer, sampler: TrainingSampler, seed: int,
+                     epoch: int) -> dict[str, float]:
+        """One epoch of optimizer steps; returns the mean loss terms (``train_*``) and step statistics."""
+        es = derive_seed(seed, epoch)
+        rng = np.random.default_rng(es)  # batches
+        gen = torch.Generator().manual_seed(es)  # reparameterisation noise
+        sums: dict[str, float] = {}
+        t_sample = t_step = 0.0
+        grad_norm = 0.0
+        rows = 0
+        with torch_global_seed(es):  # dropout
+            for step in range(self.steps):
+                t0 = time.perf_counter()
+                batch = sampler.sample(self.batch_size, rng).to(dtype=self.dtype)
+                t1 = time.perf_counter()
+                total, terms = model.loss(batch, gen)
+                check_finite(total, epoch, step, terms)
+                opt.zero_grad(set_to_none=True)
+                total.backward()
+                if self.grad_clip is not None:
+                    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip))
+                opt.step()
+                t_sample += t1 - t0
+                t_step += time.perf_counter() - t1
+                rows += batch.size
+                for k, v in {"loss": total.detach(), **terms}.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+        metrics = {f"train_{k}": v / self.steps for k, v in sums.items()}
+        metrics.update(grad_norm=grad_norm, rows_per_step=rows / self.steps,
+                       sampler_share=t_sample / max(t_sample + t_step, 1e-12),
+                       seconds_per_step=(t_sample + t_step) / self.steps)
+        return metrics
 
     def validate(self, model: Predictor, sampler: TrainingSampler, seed: int) -> dict[str, float]:
         """Mean loss terms on ``val_batches`` fixed batches, model in eval mode (BN running stats)."""
@@ -135,8 +176,7 @@ class Trainer:
         if self.threads:
             torch.set_num_threads(self.threads)
         model.to(dtype=self.dtype)
-        opt = torch.optim.Adam(model.parameters(), lr=self.lr)
-        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, self.epochs, self.epochs_fix))
+        opt, sched = adam_with_schedule(model.parameters(), lr=self.lr, epochs=self.epochs, epochs_fix=self.epochs_fix)
         run_dir.mkdir(parents=True, exist_ok=True)
         last = run_dir / "last.pt"
         start, history, resumed = 0, [], None
@@ -155,38 +195,9 @@ class Trainer:
                    disable=None if self.progress else True, dynamic_ncols=True)
         t_run = time.perf_counter()
         for epoch in bar:
-            es = epoch_seed(seed, epoch)
-            rng = np.random.default_rng(es)
-            gen = torch.Generator().manual_seed(es)
-            torch.manual_seed(es)  # dropout draws from the global generator
-            sums: dict[str, float] = {}
-            t_sample = t_step = 0.0
-            grad_norm = 0.0
-            rows = 0
-            for step in range(self.steps):
-                t0 = time.perf_counter()
-                batch = sampler.sample(self.batch_size, rng).to(dtype=self.dtype)
-                t1 = time.perf_counter()
-                total, terms = model.loss(batch, gen)
-                if not torch.isfinite(total):
-                    raise NonFiniteLossError(f"non-finite loss {float(total)} at epoch {epoch}, step {step} "
-                                             f"(terms: { {k: float(v) for k, v in terms.items()} })")
-                opt.zero_grad(set_to_none=True)
-                total.backward()
-                if self.grad_clip is not None:
-                    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip))
-                opt.step()
-                t_sample += t1 - t0
-                t_step += time.perf_counter() - t1
-                rows += batch.size
-                for k, v in {"loss": total.detach(), **terms}.items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
-            lr = opt.param_groups[0]["lr"]
+            metrics = self._train_epoch(model, opt, sampler, seed, epoch)
+            lr = metrics["lr"] = opt.param_groups[0]["lr"]
             sched.step()
-            metrics = {f"train_{k}": v / self.steps for k, v in sums.items()}
-            metrics.update(lr=lr, grad_norm=grad_norm, rows_per_step=rows / self.steps,
-                           sampler_share=t_sample / max(t_sample + t_step, 1e-12),
-                           seconds_per_step=(t_sample + t_step) / self.steps)
             if val_sampler is not None and self.val_every and (epoch + 1) % self.val_every == 0:
                 metrics.update(self.validate(model, val_sampler, seed))
             history.append({"epoch": epoch, **metrics})
@@ -202,9 +213,7 @@ class Trainer:
             for cb in callbacks or []:
                 cb(epoch, metrics)
             if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:
-                save_atomic(self._state(model, opt, sched, epoch + 1, history, meta), last)
+                atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
         bar.close()
-        if not math.isfinite(history[-1]["train_loss"]):  # pragma: no cover - guarded per step above
-            raise NonFiniteLossError("non-finite final loss")
         model.eval()
         return {"epochs": self.epochs, "history": history, "final": history[-1], "resumed_from": resumed}

@@ -29,6 +29,6 @@ rnn:
   nz: 256
   nh_rnn: 256
   nh_mlp: [512, 256]
-official_classifier: ${oc.env:WAT_OFFICIAL_DIR,../shared/wat-official}/babel
+official_classifier: ${paths.official_dir}/babel
 rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: true, dropout: 0.1, epochs: 100, epochs_fix: 20, steps_per_epoch: 78, batch_size: 64, lr: 2.0e-3, seed: 0}

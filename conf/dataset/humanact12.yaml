@@ -28,6 +28,6 @@ rnn:
   nz: 128
   nh_rnn: 128
   nh_mlp: [300, 200]
-official_classifier: ${oc.env:WAT_OFFICIAL_DIR,../shared/wat-official}/humanact12
+official_classifier: ${paths.official_dir}/humanact12
 rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 500, epochs_fix: 100, steps_per_epoch: 8, batch_size: 128, lr: 2.0e-3, seed: 0}

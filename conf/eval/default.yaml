@@ -1,5 +1,5 @@
-# Evaluation protocol (paper §4.2), sized so the embedded default evaluates in < 60 s on 2 cores;
-# `eval=paper` is the official size (50 histories per action).
+# Evaluation protocol (paper Sec. 4.2; docs/evaluation.md), sized so the embedded default evaluates in
+# < 60 s on 2 cores; `eval=paper` is the official size (50 histories per action).
 k: 10
 histories_per_action: 12
 seeds: [26, 86, 2, 55, 75]
@@ -7,5 +7,5 @@ batch_histories: 5
 dtw_backend: exact          # exact | fastdtw
 chain_steps: 5              # Table 4: 5-action recursions (0 disables)
 chain_histories_per_action: 4
-fid_mode: paper
-figure_samples: 4           # samples per label from one fixed history, logged for the report figures             # paper: non-centred second moments (official) | standard: centred covariances
+fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances
+figure_samples: 4           # samples per label from one fixed history, logged for the report figures

@@ -1,13 +1,13 @@
-# Action2Motion (Guo et al., ACM MM 2020) conditioned on a GRU history feature (WAT §4.2; design notes:
-# shared/reference/baselines.md §2.3). Frame-level latent, GRU prior/posterior/decoder.
+# Action2Motion (Guo et al., ACM MM 2020) conditioned on a GRU history feature (WAT paper Sec. 4.2;
+# docs/baselines.md, "Action2Motion adaptation"). Frame-level latent, GRU prior/posterior/decoder.
 # A2M: nz 30, hidden 128, prior/posterior 1 layer, decoder 2 layers, lambda_kld 0.01 (NTU) / 0.001
 # (HumanAct12), Adam 2e-4, tf_ratio 0.6.
 name: act2mot
 # Train on WAT's pseudo-transition pairs (T0 gap masked, no smoothness prior): otherwise a baseline never
-# sees label != history action while the evaluation queries every label (design notes §7); false forces
-# dataset.sampler.weakly_sup off.
+# sees label != history action while the evaluation queries every label (docs/baselines.md,
+# "Pseudo-transition pairs"); false forces dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-lr: ${dataset.lr.rnn}        # WAT's Adam lr, shared by the baselines (design notes §5); A2M used 2e-4
+lr: ${dataset.lr.rnn}        # WAT's Adam lr, shared by the baselines (docs/baselines.md, "Shared settings"); A2M used 2e-4
 model:
   _target_: baselines.act2mot.Act2Mot
   n_features: ${dataset.n_features}
@@ -23,7 +23,7 @@ model:
   stop_head: false           # learned stop head (strategy learned_head); then weights need a 'stop' key
   weights: {rec: 1.0, kl: 0.01}   # rec = per-dim masked MSE (A2M's nn.MSELoss); kl = lambda_kld
   rec_reduction: ${dataset.rec_reduction}
-# Stop strategy at evaluation (WAT's variance rule does not fire on A2M's jitter; paper §4.3): a Hydra
+# Stop strategy at evaluation (WAT's variance rule does not fire on A2M's jitter; paper Sec. 4.3): a Hydra
 # partial, called by the run machinery with dataset=<train split>; returns stop(motion, action, generator).
 # variance | fixed_length | sampled_length | smoothed_variance | learned_head (see baselines/act2mot.py).
 stop:

@@ -1,11 +1,12 @@
-# ACTOR (Petrovich et al., ICCV 2021) with its transformer decoder conditioned on the history (WAT §4.2;
-# design notes: shared/reference/baselines.md §3.3, option A: memory = [z + b_a; history tokens]).
+# ACTOR (Petrovich et al., ICCV 2021) with its transformer decoder conditioned on the history (WAT paper
+# Sec. 4.2; docs/baselines.md, "ACTOR adaptation", option A: memory = [z + b_a; history tokens]).
 # ACTOR: d 256, 4 heads, 8 layers, ff 1024, dropout 0.1, GELU, lambda_kl 1e-5 (KL summed), AdamW 1e-4;
 # small defaults for the embedded data.
 name: actor
-# Train on WAT's pseudo-transition pairs (design notes §7); false forces dataset.sampler.weakly_sup off.
+# Train on WAT's pseudo-transition pairs (docs/baselines.md, "Pseudo-transition pairs"); false forces
+# dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-lr: ${dataset.lr.transformer}   # WAT's transformer lr (design notes §5); ACTOR used 1e-4
+lr: ${dataset.lr.transformer}   # WAT's transformer lr (docs/baselines.md, "Shared settings"); ACTOR used 1e-4
 stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:
   _target_: baselines.actor.ACTOR

@@ -14,7 +14,7 @@ model:
   _target_: baselines.dlow.DLow
   vae: ${method.stage1.model}
   stage1_run_id: ???         # mandatory: MLflow run id of a finished method=dlow_vae run
-  tracking_uri: ${tracking.uri}   # null = MLFLOW_TRACKING_URI, else <WAT_OUTPUT_DIR or outputs>/mlflow.db
+  tracking_uri: ${wat_tracking_uri:${tracking.uri},${paths.output_dir}}   # the store wat.run logs to
   k: ${eval.k}               # codes per (history, label) = samples per label at evaluation (fixed)
   nh_rnn: 128
   nh_mlp: [1024, 512]

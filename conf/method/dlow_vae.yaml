@@ -1,11 +1,12 @@
 # DLow stage 1 (Yuan & Kitani, ECCV 2020): history-conditioned GRU CVAE with the action label added
-# (WAT §4.2; design notes: shared/reference/baselines.md §4.3). Prior N(0, I).
+# (WAT paper Sec. 4.2; docs/baselines.md, "DLow adaptation"). Prior N(0, I).
 # DLow: nz 128, nh_rnn 128, nh_mlp [300, 200], lambda_v 1000, beta 0.1 (H36M) / 0.01 (HumanEva), Adam 1e-3.
 # Sizes follow WAT's RNN of the dataset (same networks, minus WAT's learned prior).
 name: dlow_vae
-# Train on WAT's pseudo-transition pairs (design notes §7); false forces dataset.sampler.weakly_sup off.
+# Train on WAT's pseudo-transition pairs (docs/baselines.md, "Pseudo-transition pairs"); false forces
+# dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-lr: ${dataset.lr.rnn}        # WAT's Adam lr (design notes §5); DLow used 1e-3
+lr: ${dataset.lr.rnn}        # WAT's Adam lr (docs/baselines.md, "Shared settings"); DLow used 1e-3
 stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:
   _target_: baselines.dlow.DLowVAE

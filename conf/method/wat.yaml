@@ -1,7 +1,7 @@
-# WAT (paper §3): CVAE with learned prior, weakly-supervised transitions, padding.
+# WAT (paper Sec. 3): CVAE with learned prior, weakly-supervised transitions, padding.
 name: wat
 train_on_pseudo_transitions: true   # false forces dataset.sampler.weakly_sup off (the ablation rows set it too)
-lr: ${dataset.lr.${backbone.name}}   # paper §4.2: per dataset and backbone
+lr: ${dataset.lr.${backbone.name}}   # paper Sec. 4.2: per dataset and backbone
 stop: null                           # evaluation stop: null = the variance criterion of eq. 8
 model:
   _target_: wat.models.cvae.WAT

@@ -6,7 +6,7 @@ with ``'poses'``); ``OUT.npz`` gets the same ``data`` plus ``data_cand``. Build 
 (candidates come from the same split).
 
 The official repository ships ``data_cand`` inside its preprocessed files but not the code that made
-it (``wat-reference.md`` §1.4). We rebuild it the way the sampler consumes it: for a sequence ``s``
+it (``docs/official-code.md``, "data_cand"). We rebuild it the way the sampler consumes it: for a sequence ``s``
 with last history pose ``x = s[t_his - 1]`` (history taken at the sequence start) and an action
 ``a``, the sequences ``c`` of ``a`` are ranked by the nearest-frame distance
 

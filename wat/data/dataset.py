@@ -1,6 +1,6 @@
 """The one dataset class over the official WAT preprocessed schema.
 
-Both variants of the official files are read by the same code (``wat-reference.md`` §1.1):
+Both variants of the official files are read by the same code (``docs/official-code.md``, "Data files"):
 
 * ``arrays`` (GRAB, NTU, HumanAct12): ``data`` = action -> list of ``(T, D_stored)`` arrays;
 * ``dicts`` (BABEL): ``data`` = action -> list of dicts with the poses under ``'poses'``;

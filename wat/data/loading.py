@@ -8,57 +8,64 @@ from typing import Any
 
 from wat.data.dataset import DataError, MotionDataset
 from wat.data.synthetic import SyntheticSpec, ensure_synthetic
-from wat.data.training_sampler import TrainingSampler
+from wat.data.training_sampler import TrainingSampler, prediction_horizon
 
 
-def synthetic_spec(ds: Mapping[str, Any]) -> SyntheticSpec:
+def synthetic_spec(data_cfg: Mapping[str, Any]) -> SyntheticSpec:
     """The :class:`SyntheticSpec` of a dataset config whose ``synthetic`` node is set."""
-    gen = dict(ds["synthetic"])
+    gen = dict(data_cfg["synthetic"])
     return SyntheticSpec(
-        name=ds["name"], actions=tuple(ds["actions"]), fps=int(ds["fps"]), min_len=int(ds["min_len"]),
-        max_len=int(ds["max_len"]), t_his=int(ds["t_his"]), variant=ds["variant"],
-        candidate_window_fraction=float(ds["sampler"]["window_fraction"]),
-        candidate_window_min=int(ds["sampler"]["window_min"]),
+        name=data_cfg["name"], actions=tuple(data_cfg["actions"]), fps=int(data_cfg["fps"]),
+        min_len=int(data_cfg["min_len"]),
+        max_len=int(data_cfg["max_len"]), t_his=int(data_cfg["t_his"]), variant=data_cfg["variant"],
+        candidate_window_fraction=float(data_cfg["sampler"]["window_fraction"]),
+        candidate_window_min=int(data_cfg["sampler"]["window_min"]),
         transition_frames=tuple(gen.pop("transition_frames")),  # type: ignore[arg-type]
         **gen,
     )
 
 
-def split_paths(ds: Mapping[str, Any], data_dir: str) -> dict[str, tuple[Path, Path | None]]:
+def split_paths(data_cfg: Mapping[str, Any], data_dir: str) -> dict[str, tuple[Path, Path | None]]:
     """``{split: (data file, transition file or None)}``; generates the synthetic dataset if configured."""
-    if ds.get("synthetic") is not None:
-        spec = synthetic_spec(ds)
+    if data_cfg.get("synthetic") is not None:
+        spec = synthetic_spec(data_cfg)
         folder = ensure_synthetic(spec, data_dir)
         has_tr = spec.transition_pairs > 0
         return {s: (folder / f"{spec.name}_{s}.npz", folder / f"{spec.name}_transi_{s}.npz" if has_tr else None)
                 for s in ("train", "test")}
-    if ds.get("file") is None:
-        raise DataError(f"dataset '{ds['name']}': set dataset.file (a path with '{{split}}') or dataset.synthetic")
-    tr = ds.get("transition_file")
-    return {s: (Path(str(ds["file"]).format(split=s)), None if tr is None else Path(str(tr).format(split=s)))
+    if data_cfg.get("file") is None:
+        raise DataError(f"dataset '{data_cfg['name']}': set dataset.file (a path with '{{split}}') or "
+                        "dataset.synthetic")
+    tr = data_cfg.get("transition_file")
+    return {s: (Path(str(data_cfg["file"]).format(split=s)), None if tr is None else Path(str(tr).format(split=s)))
             for s in ("train", "test")}
 
 
-def load_split(ds: Mapping[str, Any], data_dir: str, split: str, with_transitions: bool) -> MotionDataset:
+def load_split(data_cfg: Mapping[str, Any], data_dir: str, split: str, with_transitions: bool) -> MotionDataset:
     """Load one split of the configured dataset.
 
     Args:
-        ds: the resolved ``dataset`` config node.
+        data_cfg: the resolved ``dataset`` config node.
         data_dir: root of the data directory (``paths.data_dir``).
         split: ``train`` or ``test``.
         with_transitions: also load the transition file (gt-transi).
     """
-    path, tr = split_paths(ds, data_dir)[split]
+    path, tr = split_paths(data_cfg, data_dir)[split]
     return MotionDataset(
-        path=str(path), split=split, variant=ds["variant"], stored_dim=int(ds["stored_dim"]),
-        feature_index=None if ds.get("feature_index") is None else list(ds["feature_index"]),
-        actions=list(ds["actions"]), t_his=int(ds["t_his"]), max_len=int(ds["max_len"]),
+        path=str(path), split=split, variant=data_cfg["variant"], stored_dim=int(data_cfg["stored_dim"]),
+        feature_index=None if data_cfg.get("feature_index") is None else list(data_cfg["feature_index"]),
+        actions=list(data_cfg["actions"]), t_his=int(data_cfg["t_his"]), max_len=int(data_cfg["max_len"]),
         transition_path=str(tr) if (with_transitions and tr is not None) else None,
-        source=str(ds["source"]), config_key="dataset.file",
+        source=str(data_cfg["source"]), config_key="dataset.file",
     )
 
 
-def make_sampler(dataset: MotionDataset, ds: Mapping[str, Any]) -> TrainingSampler:
-    """The weakly-supervised sampler configured by ``ds.sampler`` over ``dataset``."""
-    s = dict(ds["sampler"])
-    return TrainingSampler(dataset, max_len=int(ds["max_len"]), **s)
+def make_sampler(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> TrainingSampler:
+    """The weakly-supervised sampler configured by ``data_cfg.sampler`` over ``dataset``."""
+    s = dict(data_cfg["sampler"])
+    return TrainingSampler(dataset, max_len=int(data_cfg["max_len"]), **s)
+
+
+def horizon(data_cfg: Mapping[str, Any]) -> int:
+    """The prediction horizon ``H`` of a dataset config (:func:`wat.data.training_sampler.prediction_horizon`)."""
+    return prediction_horizon(int(data_cfg["max_len"]), int(data_cfg["t_his"]), int(data_cfg["sampler"]["padding"]))

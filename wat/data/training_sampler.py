@@ -1,4 +1,4 @@
-"""The weakly-supervised training sampler (paper §3.2–3.3; ``wat-reference.md`` §2).
+"""The weakly-supervised training sampler (paper Sec. 3.2–3.3; ``docs/official-code.md``, "Training sampler").
 
 A batch holds, per drawn history ``X`` (``t_his`` frames from the start region of a sequence):
 
@@ -70,6 +70,20 @@ def nearest_frame(candidate: np.ndarray, pose: np.ndarray, window: int) -> tuple
 def transition_length(distance: float, step: float, max_t0: int) -> int:
     """``T0 = min(floor(distance / step) + 1, max_t0)`` (official form; paper: ``floor(k * d)``, k = 1/step)."""
     return int(min(int(distance // step) + 1, max_t0))
+
+
+def history_start(length: int, t_his: int, rng: np.random.Generator) -> int:
+    """The official random start of a history: a frame of the sequence's first 10 %, 0 when that is too short.
+
+    Draws ``rng.integers(length // 10 - t_his)`` when ``length // 10 > t_his`` (and nothing otherwise).
+    """
+    return int(rng.integers(length // 10 - t_his)) if length // 10 > t_his else 0
+
+
+def prediction_horizon(max_len: int, t_his: int, padding: int) -> int:
+    """Frames every method predicts, ``H = max_len - t_his + padding``: the future of the longest sequence
+    plus ``P = padding`` static frames (paper eq. 7). Training rows and evaluation samples have this length."""
+    return max_len - t_his + padding
 
 
 def future_row(frames: np.ndarray, t0: int, horizon: int, padding: int) -> tuple[np.ndarray, np.ndarray, int]:
@@ -153,7 +167,7 @@ class TrainingSampler:
         self.t_his = dataset.t_his
         self.max_len = max_len
         self.padding = padding
-        self.horizon = max_len - dataset.t_his + padding
+        self.horizon = prediction_horizon(max_len, dataset.t_his, padding)
         self.weakly_sup = weakly_sup
         self.gt_transi = gt_transi
         self.gt_transi_prob = gt_transi_prob
@@ -182,9 +196,7 @@ class TrainingSampler:
         idx = int(rng.integers(len(self.ds.sequences[a])))
         seq, raw = self.ds.sequences[a][idx], self.ds.raw[a][idx]
         n = len(seq)
-        start = 0
-        if self.random_start and n // 10 > self.t_his:
-            start = int(rng.integers(n // 10 - self.t_his))
+        start = history_start(n, self.t_his, rng) if self.random_start else 0
         return idx, start, seq[start:], raw[start:]
 
     def _fits(self, n_cand: int, t0: int) -> bool:

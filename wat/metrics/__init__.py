@@ -1,4 +1,8 @@
-"""Pure evaluation metrics of WAT (paper §3.3 eq. 8, §4.2 eq. 9–12; wat-reference §5)."""
+"""Pure evaluation metrics of WAT (paper Sec. 3.3 eq. 8, Sec. 4.2 eq. 9–12).
+
+What the official evaluation computes, quirks included: ``docs/official-code.md`` ("Evaluation protocol" and the
+"Evaluation: ..." sections after it).
+"""
 
 from wat.metrics.accuracy import accuracy
 from wat.metrics.ade import ade, ade_dtw

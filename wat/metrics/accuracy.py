@@ -1,4 +1,4 @@
-"""Action-recognition accuracy of generated motions (paper §4.2, metric (2))."""
+"""Action-recognition accuracy of generated motions (paper Sec. 4.2, metric (2))."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ def accuracy(logits: Tensor, labels: Tensor) -> float:
     """Fraction of rows whose argmax class equals the label.
 
     The paper reports it ×100 (percent); scaling is the caller's job.  A tie in the argmax takes
-    the first maximal class (the official code counts any tie with the label as a hit,
-    wat-reference §6 Q22; negligible with float logits).
+    the first maximal class (the official code counts any tie that includes the label as a hit,
+    ``docs/official-code.md`` ("Evaluation: accuracy"); negligible with float logits).
 
     Args:
         logits: ``(N, A)`` class scores of the pretrained classifier (logits or probabilities).

@@ -1,4 +1,4 @@
-"""Best-of-K displacement error against the ground truth (paper §4.2, eq. 12 ADE and ADE_w)."""
+"""Best-of-K displacement error against the ground truth (paper Sec. 4.2, eq. 12 ADE and ADE_w)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,20 @@ from wat.metrics.dtw import dtw
 __all__ = ["ade", "ade_dtw"]
 
 
+def _check_ranks(samples: Tensor, target: Tensor) -> None:
+    """Raise unless ``samples`` is ``(B, K, T, D)`` and ``target`` is ``(B, T_gt, D)``."""
+    if samples.dim() != 4 or target.dim() != 3:
+        raise ValueError(
+            f"expected (B, K, T, D) and (B, T_gt, D), got {tuple(samples.shape)}, {tuple(target.shape)}"
+        )
+
+
 def ade(samples: Tensor, target: Tensor, target_len: Tensor) -> Tensor:
     """ADE of eq. 12: ``min_k (1/T_b) Σ_{t<T_b} ||ŷ_t^k − y_t||₂`` with ``T_b = target_len[b]``.
 
     The first ``T_b`` frames of each full-length sample are compared frame by frame with the
-    ground-truth future (wat-reference §5.6); padding beyond ``target_len`` is ignored.
+    ground-truth future (``docs/official-code.md``, "Evaluation: ADE and ADE_w"); padding beyond
+    ``target_len`` is ignored.
 
     Args:
         samples: ``(B, K, T, D)`` predicted futures, ``T >= max(target_len)``.
@@ -24,10 +33,7 @@ def ade(samples: Tensor, target: Tensor, target_len: Tensor) -> Tensor:
     Returns:
         ``(B,)`` minimum over the K samples, in the dtype of ``samples``.
     """
-    if samples.dim() != 4 or target.dim() != 3:
-        raise ValueError(
-            f"expected (B, K, T, D) and (B, T_gt, D), got {tuple(samples.shape)}, {tuple(target.shape)}"
-        )
+    _check_ranks(samples, target)
     b, _, t, _ = samples.shape
     target_len = torch.as_tensor(target_len, device=samples.device).reshape(-1).to(torch.int64)
     if target_len.numel() != b:
@@ -45,7 +51,7 @@ def ade(samples: Tensor, target: Tensor, target_len: Tensor) -> Tensor:
 def ade_dtw(
     samples: Tensor, sample_len: Tensor, target: Tensor, target_len: Tensor, chunk: int | None = 64
 ) -> Tensor:
-    """ADE_w (§4.2): ``min_k`` of the DTW cost per path cell between sample k and the ground truth.
+    """ADE_w (paper Sec. 4.2): ``min_k`` of the DTW cost per path cell between sample k and the ground truth.
 
     Each sample is truncated to ``sample_len[b, k]`` frames (its stop) and the ground truth to
     ``target_len[b]`` frames; the pair value is ``cost / path_len`` of :func:`~wat.metrics.dtw.dtw`
@@ -61,10 +67,7 @@ def ade_dtw(
     Returns:
         ``(B,)`` minimum over the K samples, in the dtype of ``samples``.
     """
-    if samples.dim() != 4 or target.dim() != 3:
-        raise ValueError(
-            f"expected (B, K, T, D) and (B, T_gt, D), got {tuple(samples.shape)}, {tuple(target.shape)}"
-        )
+    _check_ranks(samples, target)
     b, k, t, d = samples.shape
     sample_len = torch.as_tensor(sample_len).to(torch.int64)
     target_len = torch.as_tensor(target_len).reshape(-1).to(torch.int64)

@@ -1,4 +1,4 @@
-"""Per-action diversity of K samples (paper §4.2, eq. 10 Div and eq. 11 Div_w)."""
+"""Per-action diversity of K samples (paper Sec. 4.2, eq. 10 Div and eq. 11 Div_w)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ def diversity(samples: Tensor) -> Tensor:
 
     ``Div_g = 2/(K(K−1)) Σ_{i<j} (1/T) Σ_t ||ŷ_t^i − ŷ_t^j||₂``.  The official evaluation applies it
     to the first ``max_len − t_his`` future frames of the full-length predictions, ignoring the stop
-    (wat-reference §5.4, §6 Q16); slice ``samples`` accordingly before calling.  Distances are
+    (``docs/official-code.md``, "Evaluation: Div"); slice ``samples`` accordingly before calling.  Distances are
     computed directly (``torch.cdist`` without the matmul shortcut), so identical samples give 0.
 
     Args:

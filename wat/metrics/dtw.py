@@ -1,17 +1,17 @@
-"""Dynamic Time Warping between batches of variable-length motions (paper §4.2, Div_w eq. 11, ADE_w).
+"""Dynamic Time Warping between batches of variable-length motions (paper Sec. 4.2, Div_w eq. 11, ADE_w).
 
 :func:`dtw` is the exact classic DTW that the official evaluation uses (``utils/dtw.py``:
-``torch.cdist`` frame costs + numba ``integrate_cost``; wat-reference §5.4), batched over pairs as an
-anti-diagonal wavefront in torch.  :func:`dtw_fastdtw` wraps the approximate ``fastdtw`` package as a
-comparison backend only.
+``torch.cdist`` frame costs + numba ``integrate_cost``; ``docs/official-code.md``, "Evaluation: DTW and
+Div_w"), batched over pairs as an anti-diagonal wavefront in torch.  :func:`dtw_fastdtw` wraps the
+approximate ``fastdtw`` package as a comparison backend only.
 
 Path length.  Both functions return the number of cells on the optimal warping path, which is what
 eq. 11 divides by (``T_{i,j}``).  The official numba kernel returns this true length with numba
 0.57.1 but, compiled with numba 0.68.1, returns ``len_a`` (the first sequence's length) instead while
-the cost stays correct (wat-reference §5.4 "numba caveat", §6 Q4); this module always returns the true
-path length.  The reference also notes that the official counter skips path cells whose local
-distance is exactly 0; here every path cell counts (identical sequences give ``T``), which differs
-only where frames coincide exactly.
+the cost stays correct (``docs/official-code.md``, "Evaluation: DTW and Div_w"); this module always
+returns the true path length.  The official counter also skips path cells whose local distance is
+exactly 0; here every path cell counts (identical sequences give ``T``), which differs only where
+frames coincide exactly.
 """
 
 from __future__ import annotations
@@ -154,7 +154,7 @@ def dtw(
     compute_mode: str = "use_mm_for_euclid_dist",
     impl: str = "auto",
 ) -> tuple[Tensor, Tensor]:
-    """Exact DTW of ``P`` pairs with Euclidean frame cost, as the official ``integrate_cost`` (§4.2).
+    """Exact DTW of ``P`` pairs with Euclidean frame cost, as the official ``integrate_cost`` (paper Sec. 4.2).
 
     Local cost ``c(i, j) = ||a_i − b_j||₂`` (``torch.cdist``, matmul mode by default, clamped at 0);
     accumulated cost ``D(i, j) = c(i, j) + min(D(i−1, j−1), D(i, j−1), D(i−1, j))`` with
@@ -224,12 +224,12 @@ def dtw(
 
 
 def dtw_fastdtw(a: Tensor, b: Tensor, len_a: Tensor, len_b: Tensor, radius: int = 1) -> tuple[Tensor, Tensor]:
-    """Approximate DTW with the ``fastdtw`` package (comparison backend only; §4.2 uses exact DTW).
+    """Approximate DTW with the ``fastdtw`` package (comparison backend only; paper Sec. 4.2 uses exact DTW).
 
     FastDTW (Salvador & Chan) restricts the dynamic program to a window around the path found at a
     coarser resolution, so its cost is that of a *feasible* path: never below the exact cost, equal
     to it on smooth high-dimensional motions in practice, but tens of percent above it on low-D or
-    rough signals at ``radius = 1`` (see ``ecosystem.md`` §1.1).  Its default frame distance for
+    rough signals at ``radius = 1`` (``docs/evaluation.md``, "Exact DTW and fastdtw").  Its default frame distance for
     multi-dimensional frames is the **L1** norm, not the Euclidean one; this wrapper passes
     ``dist=2`` (Euclidean p-norm) explicitly.  Its own tie-break (prefers ``(i−1, j)``, then
     ``(i, j−1)``, then the diagonal) differs from :func:`dtw`, which only matters for the path

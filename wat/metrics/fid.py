@@ -1,6 +1,6 @@
-"""Fréchet distance between feature distributions (paper §4.2, eq. 9).
+"""Fréchet distance between feature distributions (paper Sec. 4.2, eq. 9).
 
-Two conventions for the "covariance" ``Σ`` (wat-reference §5.3, §6 Q3):
+Two conventions for the "covariance" ``Σ`` (``docs/official-code.md``, "Evaluation: FID"):
 
 * ``centered=False`` — the official ("paper") mode: ``Σ = fᵀf / N``, the *non-centred* second
   moment ``E[f fᵀ]``.  The official evaluation builds the generated statistics this way and the
@@ -71,10 +71,11 @@ def frechet_distance(
 
     ``(Σ1 Σ2)^{1/2}`` is ``scipy.linalg.sqrtm``; its imaginary part, numerical noise for PSD inputs,
     is dropped (the official code raises when the diagonal's imaginary part exceeds 1e-3,
-    wat-reference §6 Q20 — here the real part is always taken).  If the square root is not finite,
-    it is recomputed with ``eps·I`` added to both matrices (as the official ``utils/fid.py``).  A
-    negative result within rounding (``> −1e-6 ·`` the scale ``||μ1||² + ||μ2||² + tr Σ1 + tr Σ2``)
-    is clamped to 0; a more negative one signals invalid (non-PSD) input and is returned unchanged.
+    ``docs/official-code.md`` ("Evaluation: FID") — here the real part is always taken).  If the
+    square root is not finite, it is recomputed with ``eps·I`` added to both matrices (as the
+    official ``utils/fid.py``).  A negative result within rounding (``> −1e-6 ·`` the scale
+    ``||μ1||² + ||μ2||² + tr Σ1 + tr Σ2``) is clamped to 0; a more negative one signals invalid
+    (non-PSD) input and is returned unchanged.
     Symmetric in its two arguments up to rounding.  scipy may emit a ``LinAlgWarning`` for singular
     matrices; it is not silenced here.
 

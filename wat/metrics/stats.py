@@ -1,4 +1,4 @@
-"""Aggregation over evaluation seeds (wat-reference §5.5) and table formatting."""
+"""Aggregation over evaluation seeds (``docs/official-code.md``, "Aggregation over seeds") and table formatting."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ def mean_std(values: Sequence[float] | np.ndarray, ddof: int = 0) -> tuple[float
     """Mean and standard deviation of per-seed metric values.
 
     The official "±" is ``np.std`` with ``ddof = 0`` over the evaluation seeds of one trained
-    model (wat-reference §5.5), hence the default; pass ``ddof = 1`` for the sample estimate.
+    model (``docs/official-code.md``, "Aggregation over seeds"), hence the default; pass
+    ``ddof = 1`` for the sample estimate.
 
     Args:
         values: ``(n,)`` one value per seed, ``n > ddof``.

@@ -1,7 +1,7 @@
-"""Variance-based stop criterion for variable-length prediction (paper §3.3, eq. 8).
+"""Variance-based stop criterion for variable-length prediction (paper Sec. 3.3, eq. 8).
 
-The official evaluation (``get_stop_sign``; see ``wat-reference.md`` §5.2) differs from the paper's
-notation in three details that this module reproduces exactly:
+The official evaluation (``get_stop_sign``; ``docs/official-code.md``, "Evaluation: stop criterion")
+differs from the paper's notation in three details that this module reproduces exactly:
 
 * it runs on the *full* timeline ``S = [X; Ŷ]`` (history included), frames ``j = 0 .. T-1``;
 * the window ``W_j`` is clipped at the end (frames ``min(j + q, T - 1)``, ``q = 0 .. Q-1``), so every
@@ -77,7 +77,7 @@ def stop_frames(motion: Tensor, window: int, threshold: float, min_len: int) -> 
 
 
 def stop_lengths(stop: Tensor, t_his: int) -> Tensor:
-    """Number of predicted future frames kept, the stop frame included (wat-reference §5.2).
+    """Number of predicted future frames kept, the stop frame included (official ``get_stop_sign``).
 
     Args:
         stop: ``(...)`` int stop frame indices on the full timeline (from :func:`stop_frames`).

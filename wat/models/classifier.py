@@ -1,4 +1,7 @@
-"""The evaluation action classifier behind Acc and FID (official ``ActClassifier``; reference spec §3.2, §5.3).
+"""The evaluation action classifier behind Acc and FID (official ``ActClassifier``).
+
+How the official code uses it: ``docs/official-code.md`` ("Evaluation: accuracy", "Evaluation: FID",
+"Checkpoints and shipped files").
 
 Architecture (the official "perception" network, ``models/motion_pred.py``):
 
@@ -17,8 +20,8 @@ Official checkpoint layouts (``classifier_epochN.p``, a plain ``pickle.dump`` of
 * BABEL: ``c_mlp.affine_layers.{i}.0`` = Linear, ``c_mlp.affine_layers.{i}.1`` = BatchNorm1d (with running
   stats), trained with Dropout(0.1) after every ReLU (no parameters, so invisible in the keys), float32.
 
-The official repository has no classifier training script; :func:`train_classifier` follows the
-classifier configs (Adam, the official linear-decay schedule, cross-entropy).
+The official repository has no classifier training script; ours, for the embedded datasets, is
+:func:`wat.eval_classifier.train_classifier`.
 """
 
 from __future__ import annotations
@@ -26,23 +29,19 @@ from __future__ import annotations
 import pickle
 import re
 import zipfile
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as F
-from tqdm import tqdm
 
 __all__ = [
     "ActionClassifier",
-    "BatchSampler",
     "ClassifierFileError",
     "classify",
     "load_gt_statistics",
-    "train_classifier",
 ]
 
 _BABEL_DROPOUT = 0.1
@@ -363,72 +362,6 @@ def load_gt_statistics(path: str | Path) -> dict[str, Any]:
                                   f"label_gt {lab.shape}, label_est {pr.shape})")
     acc = float(np.asarray(data["accuracy"], dtype=np.float64).reshape(-1)[0])
     return {"mu": mu, "cov": cov, "feats": f, "labels": lab, "probs": pr, "actions": actions, "accuracy": acc}
-
-
-def _torch_seed(seed: int, epoch: int) -> int:
-    """Seed of torch's global generator for one epoch (dropout), derived from ``(seed, epoch)``."""
-    return int(np.random.SeedSequence([seed, epoch]).generate_state(1, dtype=np.uint32)[0])
-
-
-BatchSampler = Callable[[np.random.Generator], tuple[Tensor, Tensor, Tensor]]
-"""``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``: one training batch of the classifier."""
-
-
-def train_classifier(model: ActionClassifier, sample_batch: BatchSampler, *, epochs: int, epochs_fix: int,
-                     steps_per_epoch: int, lr: float, seed: int, progress: bool) -> list[float]:
-    """Train the classifier with cross-entropy (the trainer the official repository lacks).
-
-    Adam (default betas, no weight decay) with the official schedule: constant ``lr`` for ``epochs_fix``
-    epochs, then ``lr * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))`` at 0-based epoch ``e``.
-    Epoch ``e`` draws its batches from ``np.random.default_rng([seed, e])`` and seeds torch's global
-    generator (dropout) from ``(seed, e)``, so a run is reproducible.  Batches are cast to the model's
-    dtype and device.  The model is left in eval mode.
-
-    Args:
-        model: the classifier, trained in place.
-        sample_batch: ``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``.
-        epochs: number of epochs.
-        epochs_fix: epochs at constant learning rate before the linear decay.
-        steps_per_epoch: optimizer steps per epoch.
-        lr: initial learning rate.
-        seed: seed of every generator used.
-        progress: show a tqdm bar (auto-disabled when not a terminal).
-
-    Returns:
-        Mean training loss of each epoch (``epochs`` floats).
-
-    Raises:
-        FloatingPointError: the loss became NaN or Inf (names epoch and step).
-    """
-    if epochs < 1 or steps_per_epoch < 1 or not 0 <= epochs_fix <= epochs:
-        raise ValueError(f"need epochs >= 1, steps_per_epoch >= 1, 0 <= epochs_fix <= epochs; got {epochs}, "
-                         f"{steps_per_epoch}, {epochs_fix}")
-    w = model.c_out.weight
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda e: 1.0 - max(0, e - epochs_fix) / float(epochs - epochs_fix + 1))
-    losses: list[float] = []
-    model.train()
-    bar = tqdm(range(epochs), desc="classifier", unit="epoch", disable=None if progress else True, dynamic_ncols=True)
-    for epoch in bar:
-        rng = np.random.default_rng([seed, epoch])
-        torch.manual_seed(_torch_seed(seed, epoch))
-        total = 0.0
-        for step in range(steps_per_epoch):
-            motion, stop, label = sample_batch(rng)
-            logits = model(motion.to(device=w.device, dtype=w.dtype), stop.to(device=w.device))
-            loss = F.cross_entropy(logits, label.to(device=w.device, dtype=torch.long))
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"non-finite classifier loss {float(loss)} at epoch {epoch}, step {step}")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            total += float(loss.detach())
-        sched.step()
-        losses.append(total / steps_per_epoch)
-        bar.set_postfix(loss=f"{losses[-1]:.4g}")
-    model.eval()
-    return losses
 
 
 @torch.no_grad()

@@ -1,13 +1,20 @@
-"""The WAT conditional VAE (paper §3.1-3.4, eq. 1-7) composed with an RNN or Transformer backbone.
+"""The WAT conditional VAE (paper Sec. 3.1-3.4, eq. 1-7) composed with an RNN or Transformer backbone.
 
-The backbone provides the three networks of the CVAE:
+The backbone provides the three networks of the CVAE (the backbone contract; batch-first tensors):
 
 * ``posterior(history, future, end_index, mask, action) -> (mu, logvar)``: ``q_phi(z | X, Y, a)``;
 * ``prior(history, action) -> (mu, logvar)``: the learned prior ``p_psi(z | X, a)``;
-* ``decode(history, action, z, horizon) -> (B, H, D)``: ``p_theta(Y | z, X, a)``.
+* ``decode(history, action, z, horizon) -> (B, H, D)``: ``p_theta(Y | z, X, a)``, the predicted future
+  ``yhat_1 .. yhat_H``.
+
+with ``history`` ``(B, N, D)`` observed poses, ``future`` ``(B, H, D)`` padded target future, ``end_index``
+``(B,)`` int64 index of each row's last real future frame, ``mask`` ``(B, H)`` 1 where a future frame is
+supervised (0 on the ``T0`` transition filler and after ``T + P``), ``action`` ``(B,)`` int64 labels,
+``z`` ``(B, nz)``, and ``mu``, ``logvar`` each ``(B, nz)``.  Each backbone's docstrings say only how it
+computes these.
 
 Training (official ``exp_vae_act.py``): ``z = mu + eps * exp(logvar / 2)`` from the posterior, decoded to
-the full padded horizon, with the loss of ``wat.losses`` (reference spec §4.1)::
+the full padded horizon, with the loss of ``wat.losses`` (``docs/official-code.md``, "Losses")::
 
     L = w_rec L_rec + w_smooth L_dct + w_last L_last + w_kl mean_b KL(q || p)
 

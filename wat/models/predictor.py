@@ -45,13 +45,17 @@ class Predictor(nn.Module, abc.ABC):
     ) -> Tensor:
         """Draw ``k`` futures per row from the prior.
 
+        The arguments and the result are the same for every method; an implementation's docstring says only
+        what is specific to it (which prior, what ``generator`` draws).
+
         Args:
-            history: ``(B, t_his, D)`` observed poses.
-            action: ``(B,)`` int64 action labels to perform.
+            history: ``(B, t_his, D)`` observed poses; the last one is ``x_N``, the frame before the future.
+            action: ``(B,)`` int64 action labels to perform (any label, not only the history's action).
             k: samples per row.
-            horizon: number of future frames ``H`` to generate.
-            generator: source of all randomness used.
+            horizon: number of future frames ``H`` to generate (training and evaluation use
+                ``max_len - t_his + P``).
+            generator: source of all randomness used; ``None`` uses torch's global generator.
 
         Returns:
-            ``(B, K, H, D)`` predicted future poses.
+            ``(B, K, H, D)`` predicted future poses; ``[:, j]`` is the ``j``-th sample of each row.
         """

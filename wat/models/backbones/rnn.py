@@ -1,4 +1,4 @@
-"""RNN backbone of the WAT CVAE: the official ``ActVAE`` (paper Fig. 3a; reference spec §3.1).
+"""RNN backbone of the WAT CVAE: the official ``ActVAE`` (paper Fig. 3a; ``docs/official-code.md``, "Model (ActVAE)").
 
 Every sub-network of the official model is here with the same shapes and parameter count (GRAB:
 ``D=165, nz=128, nh_rnn=128, nh_mlp=[300, 200], n_action=4`` -> 1,162,541 parameters) and the same
@@ -6,7 +6,7 @@ function, with a batch-first API:
 
 * history encoder ``x_rnn`` and future encoder ``e_rnn``: one-layer GRUs from a zero state; ``h_x`` is the
   state after the last history frame, ``h_y`` the state at each row's ``end_index`` (the official
-  ``h_y[fn == 1]``; it reads the ``T0`` filler frames too, reference spec §6 Q10);
+  ``h_y[fn == 1]``; it reads the unsupervised ``T0`` filler frames too, as the official model does);
 * posterior ``e_mlp([h_x, h_y, h_a])`` and learned prior ``p_mlp([h_x, h_a])`` with BatchNorm per
   ``use_bn``; ``h_a`` = Linear(one-hot action);
 * decoder (official ``ActVAE.decode``): ``h_0 = drnn_mlp(h_x)``; for ``i = 1..H`` a ``GRUCell`` reads
@@ -119,10 +119,6 @@ class _Workspace:
         if len(self._free) > self.max_buffers:
             self._free.sort(key=lambda t: t.numel(), reverse=True)
             del self._free[self.max_buffers :]
-
-    def clear(self) -> None:
-        """Drop all pooled buffers (their memory is freed once no graph holds them)."""
-        self._free.clear()
 
     def __getstate__(self) -> dict:
         return {"_free": []}  # scratch is not state: copies and pickles start empty
@@ -562,13 +558,6 @@ class RNNBackbone(nn.Module):
         self.d_out = nn.Linear(nh_mlp[-1], n_features)
         self._workspace = _Workspace()  # reusable recurrence scratch (not a parameter or buffer)
 
-    def release_workspace(self) -> None:
-        """Free the recurrence scratch kept between calls (GRAB float32 training: ~0.8 GB).
-
-        It is reallocated on the next call.
-        """
-        self._workspace.clear()
-
     # ------------------------------------------------------------------ encoders
     def encode_history(self, history: Tensor) -> Tensor:
         """History feature ``h_x``: the ``x_rnn`` state after the last history frame.
@@ -652,18 +641,10 @@ class RNNBackbone(nn.Module):
     def posterior(
         self, history: Tensor, future: Tensor, end_index: Tensor, mask: Tensor, action: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Posterior ``q(z | X, Y, a)`` parameters.
+        """Posterior ``q(z | X, Y, a)`` (backbone contract of :mod:`wat.models.cvae`): ``e_mlp([h_x, h_y, h_a])``.
 
-        Args:
-            history: ``(B, N, D)``.
-            future: ``(B, H, D)``.
-            end_index: ``(B,)`` int64 index of the last real future frame.
-            mask: ``(B, H)`` supervision mask; unused by the RNN (the official future GRU reads every frame
-                up to ``end_index``, the ``T0`` filler included).
-            action: ``(B,)`` int64 labels.
-
-        Returns:
-            ``(mu, logvar)``, each ``(B, nz)``.
+        ``h_y`` is the future GRU's state at ``end_index``; ``mask`` is unused (the official future GRU reads
+        every frame up to ``end_index``, the ``T0`` filler included).
         """
         del mask
         h_x = self.encode_history(history)
@@ -673,30 +654,12 @@ class RNNBackbone(nn.Module):
         return self.e_mu(h), self.e_logvar(h)
 
     def prior(self, history: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
-        """Learned prior ``p(z | X, a)`` parameters.
-
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-
-        Returns:
-            ``(mu, logvar)``, each ``(B, nz)``.
-        """
+        """Learned prior ``p(z | X, a)`` (backbone contract of :mod:`wat.models.cvae`): ``p_mlp([h_x, h_a])``."""
         return self._prior_from_features(self.encode_history(history), self.action_embedding(action))
 
     # ------------------------------------------------------------------ decoder
     def decode(self, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
-        """Autoregressive free-running decoder.
-
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            z: ``(B, nz)`` latent code.
-            horizon: number of frames ``H`` to generate.
-
-        Returns:
-            ``(B, H, D)`` predicted future ``yhat_1..yhat_H``.
-        """
+        """Autoregressive free-running decoder (backbone contract of :mod:`wat.models.cvae`; module docstring)."""
         h_x = self.encode_history(history)
         h_a = self.action_embedding(action)
         x_last = history[:, -1]  # (B, D)

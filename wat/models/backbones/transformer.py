@@ -1,5 +1,5 @@
 """Transformer backbone of the WAT CVAE (paper Fig. 3b; official ``Tranformer_VAE_v3_2`` with
-``decode_act: true``, reference spec §3.3).
+``decode_act: true``; ``docs/official-code.md``, "Transformer draft").
 
 * Posterior ``q(z | X, Y, a)``: two action tokens ``[tok_mu, tok_sigma]`` (a bias-free Linear of the
   one-hot label, as ACTOR) followed by the embedded frames ``[X; Y]`` with sinusoidal positional encoding;
@@ -28,6 +28,7 @@ takes no generator.  Use ``dropout=0`` or ``eval()`` where bitwise reproducibili
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -96,30 +97,37 @@ def decoder_attention_mask(n_cond: int, n_history: int, horizon: int, device: to
     return (col >= n_cond + n_history) & (col > row)
 
 
+@dataclass(frozen=True)
+class LayerSizes:
+    """The sizes every transformer stack of a model shares: width, heads, feed-forward width, dropout."""
+
+    d_model: int
+    n_head: int
+    d_ff: int
+    dropout: float
+
+    def layer(self) -> nn.TransformerEncoderLayer:
+        """One post-norm, GELU, batch-first ``nn.TransformerEncoderLayer`` of these sizes."""
+        return nn.TransformerEncoderLayer(
+            self.d_model, self.n_head, dim_feedforward=self.d_ff, dropout=self.dropout, activation="gelu",
+            batch_first=True,
+        )
+
+    def encoder(self, n_layer: int) -> nn.TransformerEncoder:
+        """A stack of ``n_layer`` copies of :meth:`layer`."""
+        return nn.TransformerEncoder(self.layer(), num_layers=n_layer, enable_nested_tensor=False)
+
+
 class _TokenEncoder(nn.Module):
     """``[tok_mu, tok_sigma, frames + PE]`` through a post-norm encoder; returns the two token outputs."""
 
-    def __init__(
-        self,
-        *,
-        n_features: int,
-        n_action: int,
-        d_model: int,
-        n_head: int,
-        n_layer: int,
-        d_ff: int,
-        dropout: float,
-        max_len: int,
-    ) -> None:
+    def __init__(self, *, n_features: int, n_action: int, sizes: LayerSizes, n_layer: int, max_len: int) -> None:
         super().__init__()
-        self.d_model = d_model
+        self.d_model = d_model = sizes.d_model
         self.tokens = nn.Linear(n_action, 2 * d_model, bias=False)
         self.frame_in = nn.Linear(n_features, d_model)
-        self.pe = SinusoidalPositionalEncoding(d_model=d_model, max_len=max_len, dropout=dropout)
-        layer = nn.TransformerEncoderLayer(
-            d_model, n_head, dim_feedforward=d_ff, dropout=dropout, activation="gelu", batch_first=True
-        )
-        self.encoder = nn.TransformerEncoder(layer, num_layers=n_layer, enable_nested_tensor=False)
+        self.pe = SinusoidalPositionalEncoding(d_model=d_model, max_len=max_len, dropout=sizes.dropout)
+        self.encoder = sizes.encoder(n_layer)
 
     def forward(
         self, frames: Tensor, action: Tensor, key_padding_mask: Tensor | None
@@ -186,16 +194,8 @@ class TransformerBackbone(nn.Module):
         self.n_action = n_action
         self.nz = nz
         self.d_model = d_model
-        common = dict(
-            n_features=n_features,
-            n_action=n_action,
-            d_model=d_model,
-            n_head=n_head,
-            n_layer=n_layer,
-            d_ff=d_ff,
-            dropout=dropout,
-            max_len=max_len,
-        )
+        sizes = LayerSizes(d_model=d_model, n_head=n_head, d_ff=d_ff, dropout=dropout)
+        common = dict(n_features=n_features, n_action=n_action, sizes=sizes, n_layer=n_layer, max_len=max_len)
         self.post = _TokenEncoder(**common)
         self.prior_net = _TokenEncoder(**common)
         # decoder
@@ -203,28 +203,16 @@ class TransformerBackbone(nn.Module):
         self.dec_act_token = nn.Linear(n_action, d_model)
         self.dec_pe = SinusoidalPositionalEncoding(d_model=d_model, max_len=max_len, dropout=dropout)
         self.dec_cond = nn.ModuleList(nn.Linear(d_model, d_model) for _ in range(n_layer))
-        self.dec_layers = nn.ModuleList(
-            nn.TransformerEncoderLayer(
-                d_model, n_head, dim_feedforward=d_ff, dropout=dropout, activation="gelu", batch_first=True
-            )
-            for _ in range(n_layer)
-        )
+        self.dec_layers = nn.ModuleList(sizes.layer() for _ in range(n_layer))
         self.dec_out = nn.Linear(d_model, n_features)
 
     def posterior(
         self, history: Tensor, future: Tensor, end_index: Tensor, mask: Tensor, action: Tensor
     ) -> tuple[Tensor, Tensor]:
-        """Posterior ``q(z | X, Y, a)`` parameters.
+        """Posterior ``q(z | X, Y, a)`` (backbone contract of :mod:`wat.models.cvae`): tokens over ``[X; Y]``.
 
-        Args:
-            history: ``(B, N, D)``.
-            future: ``(B, H, D)``.
-            end_index: ``(B,)`` int64 last real frame; unused (the mask already hides the tail).
-            mask: ``(B, H)`` 1 where a future frame is supervised (visible), 0 where hidden.
-            action: ``(B,)`` int64 labels.
-
-        Returns:
-            ``(mu, logvar)``, each ``(B, nz)``.
+        Future frames with ``mask == 0`` are hidden keys; ``end_index`` is unused (the mask already hides the
+        tail).
         """
         del end_index
         visible = mask > 0  # (B, H)
@@ -238,29 +226,12 @@ class TransformerBackbone(nn.Module):
         return self.post(frames, action, kpm)
 
     def prior(self, history: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
-        """Learned prior ``p(z | X, a)`` parameters.
-
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-
-        Returns:
-            ``(mu, logvar)``, each ``(B, nz)``.
-        """
+        """Learned prior ``p(z | X, a)`` (backbone contract of :mod:`wat.models.cvae`): tokens over ``X``, no mask."""
         return self.prior_net(history, action, None)
 
     def decode(self, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
-        """Non-autoregressive decoder with pseudo self-attention conditioning.
-
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            z: ``(B, nz)`` latent code.
-            horizon: frames ``H`` to generate.
-
-        Returns:
-            ``(B, H, D)``.
-        """
+        """Non-autoregressive decoder with pseudo self-attention conditioning (backbone contract of
+        :mod:`wat.models.cvae`; module docstring)."""
         b, n_his, _ = history.shape
         act = self.dec_act_token.weight.t()[action] + self.dec_act_token.bias  # (B, d): Linear(one_hot(a))
         cond = torch.stack([z, act], dim=1)  # (B, 2, d)
