@@ -176,18 +176,7 @@ class DLowVAE(Predictor):
     def sample(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> Tensor:
-        """Draw ``k`` i.i.d. futures per row with ``z ~ N(0, I)``.
-
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            k: samples per row.
-            horizon: frames ``H``.
-            generator: source of the latent noise.
-
-        Returns:
-            ``(B, K, H, D)``.
-        """
+        """:meth:`wat.models.predictor.Predictor.sample` with ``k`` i.i.d. codes ``z ~ N(0, I)`` per row."""
         z = torch.randn((history.shape[0], k, self.nz), generator=generator, dtype=history.dtype,
                         device=history.device)
         return self.decode_codes(history, action, z, horizon)
@@ -337,17 +326,10 @@ class DLow(Predictor):
     def sample(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> Tensor:
-        """The ``K`` jointly drawn futures of each row: one ``eps``, ``K`` learned affine maps.
+        """:meth:`wat.models.predictor.Predictor.sample` with the ``K`` jointly drawn futures of each row.
 
-        Args:
-            history: ``(B, N, D)``.
-            action: ``(B,)`` int64 labels.
-            k: samples per row; must equal the ``K`` the mapping network was built with.
-            horizon: frames ``H``.
-            generator: source of the ``eps`` draws.
-
-        Returns:
-            ``(B, K, H, D)``.
+        One ``eps`` per row from ``generator``, mapped by ``K`` learned affine maps; ``k`` must equal
+        the ``K`` the mapping network was built with (``fixed_k``).
 
         Raises:
             ValueError: if ``k`` differs from the network's ``K``.

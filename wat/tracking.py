@@ -1,7 +1,8 @@
 """Experiment tracking: a small ``Tracker`` interface, its MLflow implementation, and a no-op one.
 
-The trainer and the entry point receive a tracker object; nothing else imports MLflow, and MLflow
-is imported lazily (about 1.5 s) only when a tracker is actually opened.
+The trainer and the entry point receive a tracker object; within ``wat`` no other module imports
+MLflow, and it is imported lazily (about 1.5 s) only when a tracker is actually opened. (Outside
+``wat``, MLflow is read by the DLow stage-1 loader, the sweeps' parent/child runs and the reports.)
 
 Default store: a sqlite database at an absolute path under ``paths.output_dir`` (MLflow 3.18 refuses
 the old file store, and a relative URI would follow Hydra's run directory). ``MLFLOW_TRACKING_URI``

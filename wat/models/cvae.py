@@ -126,7 +126,11 @@ class WAT(Predictor):
         }
 
     def reconstruct(self, batch: MotionBatch) -> tuple[Tensor, dict[str, Tensor]]:
-        """Deterministic validation pass: decode the posterior mean (the official eval-mode ``forward``).
+        """Deterministic reconstruction: decode the posterior mean (the official eval-mode ``forward``).
+
+        Training and evaluation do not call it; it stays as the user-facing way to reconstruct a batch
+        (e.g. for figures); a test checks its terms against an independent computation at ``z`` = the
+        posterior mean.
 
         Args:
             batch: a batch.
