@@ -6,7 +6,9 @@ Hydra; batches come from the embedded synthetic data (horizon cropped to keep th
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -55,14 +57,7 @@ TEST_LR = {"wat": 3e-3, "act2mot": 3e-3, "actor": 2e-3, "dlow_vae": 3e-3, "dlow"
 # DLow maps codes through an untrained (random) stage-1 VAE here, which bounds its best-of-K error from below
 FALL = {"wat": 0.8, "act2mot": 0.8, "actor": 0.8, "dlow_vae": 0.8, "dlow": 0.9}
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread() -> Iterator[None]:
-    """Tiny shapes gain nothing from intra-op threads, and the CPU is shared."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 @pytest.fixture(scope="module")
@@ -108,9 +103,76 @@ def build(method: str, monkeypatch: pytest.MonkeyPatch) -> tuple[Predictor, Dict
     return model, cfg
 
 
+def paper_objective(method: str, model: Predictor, cfg: DictConfig, batch: MotionBatch, gen: torch.Generator,
+                    paper_loss) -> tuple[dict[str, float], float]:
+    """The method's loss terms and weighted total, written here from its paper/module equations.
+
+    The networks (posterior, prior, decoder) are the model's; the noise is the same draws from ``gen`` in the
+    order the method documents; everything after the networks (reconstruction, KL, smoothness, DLow's
+    diversity and best-of-K, the weights from the method's config) is the test's own numpy code.
+    """
+    rec, smoothness, last_frame, kl, np64 = (paper_loss.reconstruction, paper_loss.smoothness, paper_loss.last_frame,
+                                             paper_loss.kl, paper_loss.np64)
+    p = resolved(cfg, "method")["model"]
+    h, y, m, a = batch.history, batch.future, batch.mask, batch.action
+    horizon, d = y.shape[1], y.shape[2]
+
+    def draw(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+        return mu + torch.randn(mu.shape, generator=gen, dtype=mu.dtype) * torch.exp(0.5 * logvar)
+
+    with torch.no_grad():
+        if method == "wat":  # eq. 3-6: z from the posterior, KL to the learned prior, + the official last term
+            bb = model.backbone
+            mu, logvar = bb.posterior(h, y, batch.end_index, m, a)
+            pred = bb.decode(h, a, draw(mu, logvar), horizon=horizon)
+            terms = {"rec": rec(pred, y, m, p["rec_reduction"]),
+                     "smooth": smoothness(h, pred, p["smooth_length"], p["smooth_basis"], p["smooth_squared"]),
+                     "last": last_frame(h, pred), "kl": kl(mu, logvar, *bb.prior(h, a)).mean()}
+        elif method == "actor":  # per-dim masked MSE; KL to N(0, I) summed over the batch (ACTOR's)
+            mu, logvar = model.posterior(y, m, a)
+            pred = model.decode(h, a, draw(mu, logvar), horizon)
+            terms = {"rec": rec(pred, y, m, p["rec_reduction"]) / d, "kl": kl(mu, logvar).sum()}
+        elif method == "dlow_vae":  # DLow's VAE loss: + lambda_v mean_b ||x_N - yhat_1||^2, prior N(0, I)
+            mu, logvar = model.net.posterior(h, y, batch.end_index, m, a)
+            pred = model.net.decode(h, a, draw(mu, logvar), horizon=horizon)
+            v = (np64(h)[:, -1] - np64(pred)[:, 0]) ** 2
+            terms = {"rec": rec(pred, y, m, p["rec_reduction"]), "v": v.sum(axis=1).mean(),
+                     "kl": kl(mu, logvar).mean()}
+        elif method == "dlow":  # z_k = a_k eps + b_k (one eps per history) through the frozen VAE
+            scale, shift = model.code_params(h, a)  # (B, K, nz)
+            eps = torch.randn((h.shape[0], 1, shift.shape[2]), generator=gen, dtype=h.dtype)
+            pred = np64(model.vae.decode_codes(h, a, scale * eps + shift, horizon))  # (B, K, H, D)
+            flat = pred.reshape(pred.shape[0], pred.shape[1], -1)
+            d2 = ((flat[:, :, None] - flat[:, None]) ** 2).sum(axis=-1)  # (B, K, K)
+            i, j = np.triu_indices(flat.shape[1], k=1)
+            err = ((pred - np64(y)[:, None]) ** 2).sum(axis=-1) * np64(m)[:, None]  # (B, K, H)
+            terms = {"kl": kl(shift.reshape(-1, shift.shape[2]), torch.log(scale**2).reshape(-1, shift.shape[2])
+                              ).mean(),
+                     "div": np.exp(-d2[:, i, j] / p["d_scale"]).mean(), "rec": err.sum(axis=2).min(axis=1).mean()}
+        else:  # act2mot: frame-level z_t; the loss's own network outputs, caught by hooks during one loss call
+            seen: dict[str, list[torch.Tensor]] = {}
+            hooks = [getattr(model, n).register_forward_hook(
+                lambda _m, _i, out, n=n: seen.setdefault(n, []).append(out.detach()))
+                for n in ("post_mu", "post_logvar", "prior_mu", "prior_logvar", "dec_out")]
+            try:
+                model.loss(batch, gen)
+            finally:
+                for hook in hooks:
+                    hook.remove()
+            pred = torch.stack(seen["dec_out"], 1) + h[:, -1:]  # residual to x_N
+            mu_p, logvar_p = torch.stack(seen["prior_mu"], 1), torch.stack(seen["prior_logvar"], 1)
+            nz = mu_p.shape[2]
+            per_frame = kl(seen["post_mu"][0].reshape(-1, nz), seen["post_logvar"][0].reshape(-1, nz),
+                           mu_p.reshape(-1, nz), logvar_p.reshape(-1, nz)).reshape(m.shape)
+            terms = {"rec": rec(pred, y, m, p["rec_reduction"]) / d,
+                     "kl": (per_frame * np64(m)).sum() / np64(m).sum()}
+    terms = {k: float(v) for k, v in terms.items()}
+    return terms, sum(float(w) * terms[k] for k, w in p["weights"].items())
+
+
 # -------------------------------------------------------------------------------------------- every method
 @pytest.mark.parametrize("method", METHODS)
-def test_config_and_shapes(method: str, batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_config_and_shapes(method: str, batch: MotionBatch, monkeypatch: pytest.MonkeyPatch, paper_loss) -> None:
     model, cfg = build(method, monkeypatch)
     assert isinstance(model, Predictor) and cfg.method.name == method
     if method != "wat":
@@ -118,9 +180,16 @@ def test_config_and_shapes(method: str, batch: MotionBatch, monkeypatch: pytest.
     total, terms = model.loss(batch, torch.Generator().manual_seed(0))
     assert total.shape == () and torch.isfinite(total) and total.requires_grad
     assert terms and all(v.shape == () and torch.isfinite(v) and not v.requires_grad for v in terms.values())
-    expected = sum(float(model.weights[k]) * float(v) for k, v in terms.items())
+    expected = sum(float(model.weights[k]) * float(v) for k, v in terms.items())  # train mode, float32
     assert float(total.detach()) == pytest.approx(expected, rel=1e-5)
-    model.eval()
+    # the total and every term against the method's equations computed here, with the config's weights
+    model.eval().double()  # eval: no dropout draws from torch's global RNG; float64: tight tolerances
+    b64 = batch.to(dtype=torch.float64)
+    total64, terms64 = model.loss(b64, torch.Generator().manual_seed(0))
+    want, want_total = paper_objective(method, model, cfg, b64, torch.Generator().manual_seed(0), paper_loss)
+    assert {k: float(v) for k, v in terms64.items()} == pytest.approx(want, rel=1e-9, abs=1e-12)
+    assert float(total64.detach()) == pytest.approx(want_total, rel=1e-9)
+    model.float()
     with torch.no_grad():
         y = model.sample(batch.history[:2], batch.action[:2], K_TEST, H_TEST, torch.Generator().manual_seed(0))
     assert y.shape == (2, K_TEST, H_TEST, batch.history.shape[2]) and torch.isfinite(y).all()
@@ -198,6 +267,8 @@ def test_dlow_samples_share_one_eps(batch: MotionBatch, monkeypatch: pytest.Monk
     z, _, _ = model._codes(batch.history[:2], batch.action[:2], torch.Generator().manual_seed(0))
     eps = (z - b) / a  # (B, K, nz): one eps per history
     torch.testing.assert_close(eps, eps[:, :1].expand_as(eps), rtol=1e-4, atol=1e-4)
+    drawn = torch.randn((2, 1, model.nz), generator=torch.Generator().manual_seed(0))  # the generator's first draw
+    torch.testing.assert_close(eps, drawn.expand_as(eps), rtol=1e-4, atol=1e-4)
 
 
 def test_dlow_loss_terms_by_hand() -> None:
@@ -329,8 +400,55 @@ def test_stop_strategy_from_config(tmp_path: Path) -> None:
                             min_len=1, dataset=train)
 
 
-def test_wat_does_not_import_baselines() -> None:
-    root = Path(__file__).resolve().parents[1] / "wat"
-    offenders = [str(p) for p in root.rglob("*.py")
-                 if "import baselines" in p.read_text() or "from baselines" in p.read_text()]
-    assert offenders == []
+# ------------------------------------------------------------------------------------------ import graph
+_PROBE = """
+import importlib, json, pkgutil, sys
+out = []
+for stage in sys.argv[1:]:
+    names = []
+    for root in stage.split(","):
+        names.append(root)
+        pkg = importlib.import_module(root)
+        names += [m.name for m in pkgutil.walk_packages(getattr(pkg, "__path__", []), root + ".")]
+    for name in names:
+        importlib.import_module(name)
+    out.append({"imported": names, "loaded": sorted({m.split(".")[0] for m in sys.modules})})
+print(json.dumps(out))
+"""
+STAGES = ("wat.metrics,wat.models", "wat", "reports")
+
+
+@pytest.fixture(scope="module")
+def import_graph() -> dict[str, dict[str, list[str]]]:
+    """One fresh interpreter imports, stage after stage, every module (``pkgutil.walk_packages``) of
+    ``wat.metrics`` and ``wat.models``, then of ``wat`` (``wat.run`` included), then of ``reports``; per stage:
+    the modules imported and the top-level packages in ``sys.modules`` after it. A package that shows up only
+    after a stage was loaded by that stage's modules."""
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, "-c", _PROBE, *STAGES], cwd=root, capture_output=True, text=True,
+                         timeout=300)
+    assert res.returncode == 0, f"importing a module failed:\n{res.stderr[-3000:]}"
+    return dict(zip(STAGES, json.loads(res.stdout.strip().splitlines()[-1]), strict=True))
+
+
+def test_wat_does_not_import_baselines(import_graph: dict[str, dict[str, list[str]]]) -> None:
+    """Importing every module of ``wat`` (``wat.run`` included) loads no baseline, report or sweep code."""
+    wat = import_graph["wat"]
+    assert {"wat.run", "wat.train", "wat.evaluate", "wat.tracking", "wat.models.cvae", "wat.models.backbones.rnn",
+            "wat.metrics.dtw", "wat.data.training_sampler"} <= set(wat["imported"])
+    assert {"wat", "torch", "hydra"} <= set(wat["loaded"])  # what the probe sees: the imports did happen
+    assert {"baselines", "reports", "sweeps"} & set(wat["loaded"]) == set()
+
+
+def test_reports_import_neither_sweeps_nor_baselines(import_graph: dict[str, dict[str, list[str]]]) -> None:
+    reports = import_graph["reports"]
+    assert {"reports.build", "reports.tables", "reports.render", "reports.figures"} <= set(reports["imported"])
+    assert {"reports", "pandas"} <= set(reports["loaded"])
+    assert {"sweeps", "baselines"} & set(reports["loaded"]) == set()
+
+
+def test_metrics_and_models_load_neither_mlflow_nor_optuna(import_graph: dict[str, dict[str, list[str]]]) -> None:
+    probe = import_graph["wat.metrics,wat.models"]
+    assert {"wat.metrics.fid", "wat.metrics.dtw", "wat.models.cvae", "wat.models.classifier",
+            "wat.models.backbones.transformer"} <= set(probe["imported"])
+    assert {"mlflow", "optuna", "baselines", "reports", "sweeps"} & set(probe["loaded"]) == set()

@@ -83,7 +83,7 @@ def test_reconstruction_per_sequence_by_hand():
     assert out.item() != pytest.approx(reconstruction(pred, target, mask, "pooled").item())
 
 
-def test_reconstruction_pooled_equals_per_sequence_with_equal_counts():
+def test_reconstruction_pooled_equals_per_sequence_with_equal_counts(paper_loss):
     g = torch.Generator().manual_seed(0)
     pred = torch.randn(3, 5, 4, generator=g, dtype=F64)
     target = torch.randn(3, 5, 4, generator=g, dtype=F64)
@@ -91,6 +91,22 @@ def test_reconstruction_pooled_equals_per_sequence_with_equal_counts():
     torch.testing.assert_close(
         reconstruction(pred, target, mask, "pooled"), reconstruction(pred, target, mask, "per_sequence")
     )
+    # and both equal the masked mean written out (every row has 3 valid frames: one mean over 9 frames)
+    err = ((pred - target) ** 2).sum(-1).numpy()
+    ref = err[mask.numpy() == 1].mean()
+    for red in ("pooled", "per_sequence"):
+        assert reconstruction(pred, target, mask, red).item() == pytest.approx(ref, rel=1e-12)
+        assert paper_loss.reconstruction(pred, target, mask, red) == pytest.approx(ref, rel=1e-12)
+
+
+@pytest.mark.parametrize("reduction", ["pooled", "per_sequence"])
+def test_reconstruction_matches_the_reference_on_unequal_counts(reduction, paper_loss):
+    g = torch.Generator().manual_seed(7)
+    pred = torch.randn(4, 6, 3, generator=g, dtype=F64)
+    target = torch.randn(4, 6, 3, generator=g, dtype=F64)
+    mask = t([[1, 1, 1, 1, 1, 0], [0, 1, 0, 0, 0, 0], [0, 0, 1, 1, 1, 1], [0, 0, 0, 0, 0, 0]])
+    ref = paper_loss.reconstruction(pred, target, mask, reduction)
+    assert reconstruction(pred, target, mask, reduction).item() == pytest.approx(ref, rel=1e-12)
 
 
 def test_reconstruction_nonzero_pred_by_hand():
@@ -110,6 +126,7 @@ def test_reconstruction_masked_frames_ignored(reduction):
     pred2[1, 1:] = -7.0  # masked frames
     target2[1, 2] = 42.0
     torch.testing.assert_close(reconstruction(pred2, target2, mask, reduction), ref, rtol=0, atol=0)
+    assert ref.item() == pytest.approx({"pooled": 7.0 / 3.0, "per_sequence": 2.25}[reduction], abs=1e-12)
 
 
 def test_reconstruction_all_zero_mask_row():
@@ -179,22 +196,13 @@ def test_dct_smoothness_squared_is_square_when_norms_equal():
     assert nsq.item() == pytest.approx(5.0, abs=1e-12)
 
 
-def _scipy_smoothness(history, pred, length, n_basis):
-    """Independent reference: truncate the orthonormal DCT-II of Z with scipy and invert."""
-    z = np.concatenate([history[:, -length:], pred[:, :length]], axis=1)
-    c = scipy.fft.dct(z, type=2, norm="ortho", axis=1)
-    c[:, n_basis:] = 0.0
-    z_tilde = scipy.fft.idct(c, type=2, norm="ortho", axis=1)
-    r = np.linalg.norm(z - z_tilde, axis=-1)
-    return (r**2).mean(), r.mean()
-
-
-def test_dct_smoothness_matches_scipy_and_uses_only_the_window():
+def test_dct_smoothness_matches_scipy_and_uses_only_the_window(paper_loss):
     g = torch.Generator().manual_seed(1)
     history = torch.randn(3, 12, 4, generator=g, dtype=F64)
     pred = torch.randn(3, 15, 4, generator=g, dtype=F64)
     L, M = 10, 5
-    ref_sq, ref_nsq = _scipy_smoothness(history.numpy(), pred.numpy(), L, M)
+    # independent reference: truncate the orthonormal DCT-II of Z with scipy and invert
+    ref_sq, ref_nsq = (paper_loss.smoothness(history, pred, L, M, squared) for squared in (True, False))
     sq = dct_smoothness(history, pred, length=L, n_basis=M, squared=True)
     nsq = dct_smoothness(history, pred, length=L, n_basis=M, squared=False)
     assert sq.item() == pytest.approx(ref_sq, rel=1e-10)
@@ -225,12 +233,13 @@ def test_dct_smoothness_zero_on_low_frequency_signal():
     assert dct_smoothness(history, pred, length=1, n_basis=2, squared=False).item() <= 1e-10
 
 
-def test_dct_smoothness_positive_on_jump():
+def test_dct_smoothness_positive_on_jump(paper_loss):
     history = torch.zeros(2, 6, 3, dtype=F64)
     pred = torch.ones(2, 5, 3, dtype=F64)
     for squared in (True, False):
         out = dct_smoothness(history, pred, length=4, n_basis=2, squared=squared)
         assert out.item() > 1e-2
+        assert out.item() == pytest.approx(paper_loss.smoothness(history, pred, 4, 2, squared), rel=1e-10)
     # more bases fit the step better
     a = dct_smoothness(history, pred, length=4, n_basis=2, squared=True)
     b = dct_smoothness(history, pred, length=4, n_basis=6, squared=True)
@@ -251,7 +260,7 @@ def test_dct_smoothness_gradient_finite_at_zero_residual():
     torch.autograd.gradcheck(lambda a, b: dct_smoothness(a, b, length=3, n_basis=2, squared=False), (h, p))
 
 
-def test_dct_smoothness_float32():
+def test_dct_smoothness_float32(paper_loss):
     g = torch.Generator().manual_seed(4)
     history = torch.randn(2, 10, 5, generator=g)
     pred = torch.randn(2, 12, 5, generator=g)
@@ -260,6 +269,8 @@ def test_dct_smoothness_float32():
         out64 = dct_smoothness(history.double(), pred.double(), length=10, n_basis=5, squared=squared)
         assert out32.dtype == torch.float32
         assert out32.item() == pytest.approx(out64.item(), rel=1e-5)
+        ref = paper_loss.smoothness(history, pred, 10, 5, squared)  # scipy, float64
+        assert out64.item() == pytest.approx(ref, rel=1e-10) and out32.item() == pytest.approx(ref, rel=1e-5)
 
 
 @pytest.mark.parametrize(
@@ -274,6 +285,14 @@ def test_dct_smoothness_validation(length, n_basis, match):
 
 
 # ---------------------------------------------------------------------------------- last_frame_smoothness
+
+
+def test_last_frame_smoothness_matches_the_reference(paper_loss):
+    g = torch.Generator().manual_seed(8)
+    history = torch.randn(5, 4, 3, generator=g, dtype=F64)
+    pred = torch.randn(5, 6, 3, generator=g, dtype=F64)
+    assert last_frame_smoothness(history, pred).item() == pytest.approx(paper_loss.last_frame(history, pred),
+                                                                        rel=1e-12)
 
 
 def test_last_frame_smoothness_by_hand():
@@ -320,7 +339,7 @@ def test_kl_closed_form_1d():
     assert out2.item() == pytest.approx(math.log(2.0) - 0.25 + 6.0 - math.log(3.0), abs=1e-12)
 
 
-def test_kl_matches_torch_distributions_and_nonnegative():
+def test_kl_matches_torch_distributions_and_nonnegative(paper_loss):
     g = torch.Generator().manual_seed(6)
     mu_q, mu_p = (torch.randn(16, 6, generator=g, dtype=F64) for _ in range(2))
     lv_q, lv_p = (2.0 * torch.randn(16, 6, generator=g, dtype=F64) for _ in range(2))
@@ -328,6 +347,7 @@ def test_kl_matches_torch_distributions_and_nonnegative():
     q = torch.distributions.Independent(torch.distributions.Normal(mu_q, (0.5 * lv_q).exp()), 1)
     p = torch.distributions.Independent(torch.distributions.Normal(mu_p, (0.5 * lv_p).exp()), 1)
     torch.testing.assert_close(out, torch.distributions.kl_divergence(q, p), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(out.numpy(), paper_loss.kl(mu_q, lv_q, mu_p, lv_p), rtol=1e-10, atol=1e-12)
     assert (out >= 0).all()
 
 

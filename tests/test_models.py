@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import gc
-from collections.abc import Iterator
+import math
 
 import pytest
 import torch
@@ -18,6 +18,11 @@ from wat.types import MotionBatch
 
 B, N, H, D, A = 6, 5, 12, 7, 3
 WEIGHTS = {"rec": 100.0, "smooth": 100.0, "last": 100.0, "kl": 1.0}
+SETTINGS = {"smooth_length": 3, "smooth_basis": 2, "smooth_squared": False, "rec_reduction": "pooled"}
+"""The loss settings of ``make_wat`` (the official ones but for a shorter junction window)."""
+F64 = torch.float64
+
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def make_rnn(nz: int = 4, use_bn: bool = True) -> RNNBackbone:
@@ -30,15 +35,8 @@ def make_transformer(dropout: float = 0.0) -> TransformerBackbone:
     )
 
 
-def make_wat(backbone: nn.Module) -> WAT:
-    return WAT(
-        backbone=backbone,
-        weights=WEIGHTS,
-        smooth_length=3,
-        smooth_basis=2,
-        smooth_squared=False,
-        rec_reduction="pooled",
-    )
+def make_wat(backbone: nn.Module, weights: dict[str, float] = WEIGHTS, **settings: object) -> WAT:
+    return WAT(backbone=backbone, weights=weights, **{**SETTINGS, **settings})
 
 
 def make_batch(seed: int = 0, dtype: torch.dtype = torch.float32) -> MotionBatch:
@@ -67,18 +65,41 @@ def make_batch(seed: int = 0, dtype: torch.dtype = torch.float32) -> MotionBatch
 BACKBONES = {"rnn": make_rnn, "transformer": make_transformer}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread() -> Iterator[None]:
-    """Tiny shapes gain nothing from intra-op threads, and on a shared CPU they can stall for ~100x."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+def paper_terms(model: WAT, batch: MotionBatch, paper_loss, generator: torch.Generator | None,
+                settings: dict[str, object] = SETTINGS) -> dict[str, float]:
+    """The four WAT terms from the backbone's networks and the test's own equations (``paper_loss``).
+
+    ``z`` is the reparameterised posterior draw ``mu + eps * exp(logvar / 2)`` with ``eps`` the first draw of
+    ``generator`` (training), or the posterior mean when ``generator`` is None (validation); it is decoded to
+    the whole padded horizon and scored against the masked future; the KL is against the learned prior.
+    ``settings`` are those the test built the model with, not read back from the model.
+    """
+    bb = model.backbone
+    with torch.no_grad():
+        mu, logvar = bb.posterior(batch.history, batch.future, batch.end_index, batch.mask, batch.action)
+        z = mu
+        if generator is not None:
+            z = mu + torch.randn(mu.shape, generator=generator, dtype=mu.dtype) * torch.exp(0.5 * logvar)
+        pred = bb.decode(batch.history, batch.action, z, horizon=batch.future.shape[1])
+        mu_p, logvar_p = bb.prior(batch.history, batch.action)
+    return {
+        "rec": paper_loss.reconstruction(pred, batch.future, batch.mask, settings["rec_reduction"]),
+        "smooth": paper_loss.smoothness(batch.history, pred, settings["smooth_length"], settings["smooth_basis"],
+                                        settings["smooth_squared"]),
+        "last": paper_loss.last_frame(batch.history, pred),
+        "kl": float(paper_loss.kl(mu, logvar, mu_p, logvar_p).mean()),
+    }
+
+
+def assert_terms(got: dict[str, Tensor], want: dict[str, float], rel: float) -> None:
+    assert set(got) == set(want)
+    for k, v in want.items():
+        assert float(got[k]) == pytest.approx(v, rel=rel, abs=rel), k
 
 
 # ----------------------------------------------------------------------------------------------- WAT API
 @pytest.mark.parametrize("name", sorted(BACKBONES))
-def test_loss_and_sample_shapes(name: str) -> None:
+def test_loss_and_sample_shapes(name: str, paper_loss) -> None:
     model = make_wat(BACKBONES[name]())
     batch = make_batch()
     total, terms = model.loss(batch, torch.Generator().manual_seed(0))
@@ -87,10 +108,82 @@ def test_loss_and_sample_shapes(name: str) -> None:
     assert all(v.ndim == 0 and not v.requires_grad for v in terms.values())
     expected = sum(WEIGHTS[k] * terms[k] for k in terms)
     torch.testing.assert_close(total.detach(), expected)
+    # ... and that is the weighted objective of terms the test computes itself (not the model's own terms)
+    want = paper_terms(model, batch, paper_loss, torch.Generator().manual_seed(0))
+    assert_terms(terms, want, rel=1e-5)
+    assert float(total.detach()) == pytest.approx(sum(WEIGHTS[k] * want[k] for k in WEIGHTS), rel=1e-5)
     samples = model.sample(batch.history, batch.action, 3, 9, torch.Generator().manual_seed(1))
     assert samples.shape == (B, 3, 9, D)
     pred, rec_terms = model.reconstruct(batch)
     assert pred.shape == (B, H, D) and set(rec_terms) == set(terms)
+    assert_terms(rec_terms, paper_terms(model, batch, paper_loss, None), rel=1e-5)  # z = posterior mean
+
+
+@pytest.mark.parametrize("name", sorted(BACKBONES))
+@pytest.mark.parametrize(("reduction", "squared"), [("pooled", False), ("per_sequence", True)])
+def test_loss_is_the_weighted_paper_objective_float64(name: str, reduction: str, squared: bool, paper_loss) -> None:
+    """Eq. 6 (+ the official last-frame term) with the test's own terms, both reductions and norms, float64."""
+    weights = {"rec": 2.0, "smooth": 3.0, "last": 5.0, "kl": 7.0}  # distinct: a swapped weight shows
+    settings = {**SETTINGS, "rec_reduction": reduction, "smooth_squared": squared}
+    model = make_wat(BACKBONES[name](), weights, **settings).double()
+    batch = make_batch(dtype=F64)
+    total, terms = model.loss(batch, torch.Generator().manual_seed(3))
+    want = paper_terms(model, batch, paper_loss, torch.Generator().manual_seed(3), settings)
+    assert_terms(terms, want, rel=1e-10)
+    assert float(total.detach()) == pytest.approx(sum(weights[k] * want[k] for k in weights), rel=1e-10)
+
+
+class _FixedBackbone(nn.Module):
+    """Posterior, prior and decoder with fixed outputs (the decoder ignores ``z``): B = 2, N = 2, H = 3, D = 2.
+
+    Row 0: x_N = (0, 0), prediction (2, 0), (7, 7), (1, 2); q = N(0, 1), p = N(1, 4).
+    Row 1: x_N = (0, 0), prediction (6, 8), (-3, 3), (4, 4); q = N(2, 9), p = N(0, 1).
+    """
+
+    nz = 1
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.gain = nn.Parameter(torch.ones((), dtype=F64))  # something for the loss to depend on
+
+    def posterior(self, history: Tensor, future: Tensor, end_index: Tensor, mask: Tensor, action: Tensor
+                  ) -> tuple[Tensor, Tensor]:
+        return self.gain * torch.tensor([[0.0], [2.0]], dtype=F64), torch.tensor([[0.0], [math.log(9.0)]], dtype=F64)
+
+    def prior(self, history: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        return torch.tensor([[1.0], [0.0]], dtype=F64), torch.tensor([[math.log(4.0)], [0.0]], dtype=F64)
+
+    def decode(self, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
+        pred = torch.tensor([[[2, 0], [7, 7], [1, 2]], [[6, 8], [-3, 3], [4, 4]]], dtype=F64)
+        return self.gain * pred[:, :horizon] + 0.0 * z.unsqueeze(-1)
+
+
+# rec: per-frame squared errors against a zero future 4, 98 (row 0, mask 1 1 0) and 100 (row 1, mask 1 0 0):
+#   pooled (4 + 98 + 100) / 3, per sequence ((4 + 98) / 2 + 100) / 2 = 75.5
+# smooth (L = 1, M = 1): the constant basis keeps the mean of x_N and yhat_1, residual norms 1, 1 and 5, 5:
+#   not squared 3, squared (1 + 1 + 25 + 25) / 4 = 13;  last: (||(2, 0)|| + ||(6, 8)||) / 2 = 6
+# kl: KL(N(0,1) || N(1,4)) = log 2 - 1/4, KL(N(2,9) || N(0,1)) = 6 - log 3, mean over the rows
+_KL = (math.log(2.0) - 0.25 + 6.0 - math.log(3.0)) / 2
+
+
+@pytest.mark.parametrize(("reduction", "squared", "want"), [
+    ("pooled", False, {"rec": 202.0 / 3.0, "smooth": 3.0, "last": 6.0, "kl": _KL}),
+    ("per_sequence", True, {"rec": 75.5, "smooth": 13.0, "last": 6.0, "kl": _KL}),
+])
+def test_wat_objective_by_hand(reduction: str, squared: bool, want: dict[str, float]) -> None:
+    weights = {"rec": 2.0, "smooth": 3.0, "last": 5.0, "kl": 7.0}
+    model = make_wat(_FixedBackbone(), weights, smooth_length=1, smooth_basis=1, smooth_squared=squared,
+                     rec_reduction=reduction)
+    history = torch.tensor([[[9, -9], [0, 0]], [[5, 5], [0, 0]]], dtype=F64)  # only x_N enters (L = 1)
+    batch = MotionBatch(history=history, future=torch.zeros(2, 3, 2, dtype=F64),
+                        mask=torch.tensor([[1, 1, 0], [1, 0, 0]], dtype=F64), end_index=torch.tensor([1, 0]),
+                        t0=torch.zeros(2, dtype=torch.long), action=torch.tensor([0, 1]),
+                        history_action=torch.tensor([0, 1]))
+    total, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    assert {k: float(v) for k, v in terms.items()} == pytest.approx(want, rel=1e-12)
+    assert float(total.detach()) == pytest.approx(sum(weights[k] * want[k] for k in want), rel=1e-12)
+    total.backward()
+    assert model.backbone.gain.grad is not None and torch.isfinite(model.backbone.gain.grad)
 
 
 @pytest.mark.parametrize("name", sorted(BACKBONES))
@@ -123,34 +216,14 @@ def test_sample_row_major_order_and_prior_noise() -> None:
     torch.testing.assert_close(got, ref.reshape(B, k, horizon, D))
 
 
-def test_weight_keys_are_validated() -> None:
-    with pytest.raises(ValueError, match="smooth"):
-        WAT(
-            backbone=make_rnn(),
-            weights={"rec": 1.0, "last": 1.0, "kl": 1.0},
-            smooth_length=3,
-            smooth_basis=2,
-            smooth_squared=False,
-            rec_reduction="pooled",
-        )
-    with pytest.raises(ValueError, match="extra"):
-        WAT(
-            backbone=make_rnn(),
-            weights={**WEIGHTS, "extra": 1.0},
-            smooth_length=3,
-            smooth_basis=2,
-            smooth_squared=False,
-            rec_reduction="pooled",
-        )
-    with pytest.raises(ValueError, match="rec_reduction"):
-        WAT(
-            backbone=make_rnn(),
-            weights=WEIGHTS,
-            smooth_length=3,
-            smooth_basis=2,
-            smooth_squared=False,
-            rec_reduction="mean",
-        )
+@pytest.mark.parametrize(("weights", "settings", "match"), [
+    ({"rec": 1.0, "last": 1.0, "kl": 1.0}, {}, "smooth"),
+    ({**WEIGHTS, "extra": 1.0}, {}, "extra"),
+    (WEIGHTS, {"rec_reduction": "mean"}, "rec_reduction"),
+])
+def test_weight_keys_are_validated(weights: dict[str, float], settings: dict[str, str], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        make_wat(make_rnn(), weights, **settings)
 
 
 @pytest.mark.parametrize("name", sorted(BACKBONES))

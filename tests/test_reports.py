@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from reports.aggregate import aggregate, describe_over
 from reports.build import build_all, main, write_outputs
@@ -24,23 +25,16 @@ GOLDEN = Path(__file__).with_name("golden") / "reports"
 EVAL_SEEDS = (1, 2)
 BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5}
 METRICS = [*BASE, *(f"step{s}_{m}" for s in range(1, 6) for m in ("acc", "fid_tr", "fid_te", "div_w", "div"))]
-# (dataset, method, backbone, ablation, training seeds); ACTOR is absent, one group lacks seed 1
+# (dataset, method, backbone, ablation, training seeds), in the order that gives each its group index `gi`:
+# 0-4 the Table-2 methods on synthetic, 5-12 the Table 5/6 ablations (RNN, then Transformer), 13-14 GRAB-like.
+# ACTOR is absent; (synthetic, wat, transformer, no_padding), group 7, lacks training seed 1.
+_ABLATION_PAIRS = (("no_padding", "no_weakly_sup"), ("gt_transi", "gt_transi_weakly_sup"))
 GROUPS = [
-    ("synthetic", "act2mot", "rnn", "both", (0, 1)),
-    ("synthetic", "dlow_vae", "rnn", "both", (0, 1)),
-    ("synthetic", "dlow", "rnn", "both", (0, 1)),
-    ("synthetic", "wat", "rnn", "both", (0, 1)),
-    ("synthetic", "wat", "transformer", "both", (0, 1)),
-    ("synthetic", "wat", "rnn", "no_padding", (0, 1)),
-    ("synthetic", "wat", "rnn", "no_weakly_sup", (0, 1)),
-    ("synthetic", "wat", "transformer", "no_padding", (0,)),
-    ("synthetic", "wat", "transformer", "no_weakly_sup", (0, 1)),
-    ("synthetic", "wat", "rnn", "gt_transi", (0, 1)),
-    ("synthetic", "wat", "rnn", "gt_transi_weakly_sup", (0, 1)),
-    ("synthetic", "wat", "transformer", "gt_transi", (0, 1)),
-    ("synthetic", "wat", "transformer", "gt_transi_weakly_sup", (0, 1)),
-    ("synthetic_grab", "wat", "rnn", "both", (0, 1)),
-    ("synthetic_grab", "act2mot", "rnn", "both", (0, 1)),
+    *(("synthetic", m, b, "both", (0, 1)) for m, b in
+      (("act2mot", "rnn"), ("dlow_vae", "rnn"), ("dlow", "rnn"), ("wat", "rnn"), ("wat", "transformer"))),
+    *(("synthetic", "wat", b, a, (0,) if (b, a) == ("transformer", "no_padding") else (0, 1))
+      for pair in _ABLATION_PAIRS for b in ("rnn", "transformer") for a in pair),
+    *(("synthetic_grab", m, "rnn", "both", (0, 1)) for m in ("wat", "act2mot")),
 ]
 OVERRIDES = "trainer=debug eval=quick tracking.experiment=fixture"
 
@@ -219,6 +213,91 @@ def test_table2_cells_best_values_and_missing_runs(store: tuple[str, pd.DataFram
         ("Synthetic", "ACTOR"), ("GRAB-like", "ACTOR"), ("GRAB-like", "DLow"), ("GRAB-like", "Ours (Tran.)")}
     assert (missing["text"] == "—").all()
     assert t.text_latex[2][0] == "---" and "missing run" in to_latex(t, "eval")
+
+
+# Tables 2 and 5 recomputed from the fixture formula (`value`), independently of reports.aggregate/tables:
+# the row labels the paper prints, mapped to the run groups they must show
+DATASET_LABELS = {"Synthetic": "synthetic", "GRAB-like": "synthetic_grab"}
+METHOD_LABELS = {"Act2Mot": ("act2mot", "rnn"), "DLow": ("dlow", "rnn"), "ACTOR": ("actor", "rnn"),
+                 "Ours (RNN)": ("wat", "rnn"), "Ours (Tran.)": ("wat", "transformer")}
+BACKBONE_LABELS = {"RNN": "rnn", "Tran.": "transformer"}
+ABLATION5_LABELS = {"w/o padding": "no_padding", "w/o weakly-sup": "no_weakly_sup", "w/ both": "both"}
+METRIC_LABELS = {"Acc ↑": "acc", "FID_tr ↓": "fid_tr", "FID_te ↓": "fid_te", "Div_w ↑": "div_w", "Div ↑": "div"}
+TABLES_YAML = Path(__file__).resolve().parents[1] / "reports" / "tables.yaml"
+
+
+def expected_cells(name: str) -> list[tuple[dict[str, str], tuple[str, str, str, str, str]]]:
+    """Every cell of Table 2 / 5: its labels (tidy-frame columns) and (dataset, method, backbone, ablation, metric)."""
+    cells = []
+    for dl, ds in DATASET_LABELS.items():
+        if name == "table2":  # rows dataset x method, ablation 'both'
+            rows = [({"Method": ml}, (m, b, "both")) for ml, (m, b) in METHOD_LABELS.items()]
+        else:  # table5: rows dataset x backbone x ablation, method WAT
+            rows = [({"Backbone": bl, "Ablation": al}, ("wat", b, a))
+                    for bl, b in BACKBONE_LABELS.items() for al, a in ABLATION5_LABELS.items()]
+        for labels, group in rows:
+            for col, metric in METRIC_LABELS.items():
+                cells.append(({"Dataset": dl, **labels, "col_metrics": col}, (ds, *group, metric)))
+    return cells
+
+
+def expected_stat(ds: str, method: str, backbone: str, ablation: str, metric: str, over: str
+                  ) -> tuple[float, float, int] | None:
+    """Mean, std (ddof 0) and count of a cell from the fixture formula; None for a group without runs.
+
+    eval: per evaluation seed the mean over the training seeds, then mean ± std over the evaluation seeds;
+    train: per training seed the mean over the evaluation seeds, then over the training seeds; both: pooled.
+    """
+    found = [(gi, g[4]) for gi, g in enumerate(GROUPS) if g[:4] == (ds, method, backbone, ablation)]
+    if not found:
+        return None
+    ((gi, seeds),) = found
+    v = np.array([[value(metric, gi, s, e) for e in EVAL_SEEDS] for s in seeds])  # (training, evaluation seeds)
+    pop = {"eval": v.mean(axis=0), "train": v.mean(axis=1), "both": v.reshape(-1)}[over]
+    if over == "eval":  # the same in closed form: + 0.2 on one of the two evaluation seeds
+        assert (pop.mean(), pop.std()) == pytest.approx((BASE[metric] + 0.5 * gi + np.mean(seeds) + 0.1, 0.1))
+    return float(pop.mean()), float(pop.std(ddof=0)), int(pop.size)
+
+
+@pytest.fixture(scope="module", params=["eval", "train", "both"])
+def cli_tables(request: pytest.FixtureRequest, store: tuple[str, pd.DataFrame],
+               tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
+    """``python -m reports.build --over <over> --tables table2,table5`` on the fixture store: (over, folder)."""
+    out = tmp_path_factory.mktemp(f"cli-{request.param}")
+    assert main(["--tracking-uri", store[0], "--experiment", "fixture", "--out", str(out), "--no-figures",
+                 "--datasets", ",".join(DATASET_LABELS.values()), "--tables", "table2,table5",
+                 "--over", request.param]) == 0
+    return request.param, out
+
+
+@pytest.mark.parametrize("name", ["table2", "table5"])
+def test_table2_and_table5_cells_follow_the_fixture_formula(store: tuple[str, pd.DataFrame], specs: dict,
+                                                             cli_tables: tuple[str, Path], name: str) -> None:
+    """Every cell of the tidy frame and of the CSV the CLI writes: mean, std, n and the printed text."""
+    _, runs = store
+    over, out = cli_tables
+    decimals = {k: int(v["decimals"]) for k, v in yaml.safe_load(TABLES_YAML.read_text())["metrics"].items()}
+    frame = to_frame(build_table(name, specs, runs, list(DATASET_LABELS.values()), over), specs)
+    csv = pd.read_csv(out / f"{name}.csv", keep_default_na=False, na_values=[""])
+    cells = expected_cells(name)
+    assert len(frame) == len(csv) == len(cells)
+    for labels, (ds, method, backbone, ablation, metric) in cells:
+        want = expected_stat(ds, method, backbone, ablation, metric, over)
+        for where, df in (("frame", frame), ("csv", csv)):
+            sel = pd.Series(True, index=df.index)
+            for col, lab in labels.items():
+                sel &= df[col] == lab
+            assert sel.sum() == 1, (where, labels)
+            row = df[sel].iloc[0]
+            assert (row["dataset"], row["method"], row["backbone"], row["ablation"], row["metric"]) == (
+                ds, method, backbone, ablation, metric), (where, labels)
+            if want is None:
+                assert row["n"] == 0 and row["text"] == "—" and pd.isna(row["mean"]), (where, labels)
+                continue
+            mean, std, n = want
+            d = decimals[metric]
+            assert (row["mean"], row["std"]) == pytest.approx((mean, std), abs=1e-9), (where, labels)
+            assert row["n"] == n and row["text"] == f"{mean:.{d}f} ± {std:.{d}f}", (where, labels, row["text"])
 
 
 def test_table6_lists_only_datasets_with_real_transitions(store: tuple[str, pd.DataFrame], specs: dict) -> None:
