@@ -104,7 +104,7 @@ class Act2Mot(Predictor):
         weights: Mapping[str, float],
         rec_reduction: str,
     ) -> None:
-        """Build the model.
+        """Build the frame-level GRU CVAE and its history encoder.
 
         Args:
             n_features: pose dimension ``D``.

@@ -58,7 +58,7 @@ class ACTOR(Predictor):
         weights: Mapping[str, float],
         rec_reduction: str,
     ) -> None:
-        """Build the model.
+        """Build the transformer CVAE and its history encoder.
 
         Args:
             n_features: pose dimension ``D``.

@@ -106,7 +106,7 @@ class DLowVAE(Predictor):
         weights: Mapping[str, float],
         rec_reduction: str,
     ) -> None:
-        """Build the model.
+        """Build the stage-1 GRU CVAE (an RNN backbone without learned prior).
 
         Args:
             n_features: pose dimension ``D``.
