@@ -29,15 +29,15 @@ def bench(preset: str, reps: int, data_dir: str) -> dict:
     """Sampler and training-step medians for one preset."""
     with initialize_config_dir(version_base="1.3", config_dir=CONF):
         cfg = compose("config", overrides=[f"dataset={preset}"])
-    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
-    train = load_split(ds, data_dir, "train", with_transitions=False)
-    sampler = make_sampler(train, ds)
+    data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
+    train = load_split(data_cfg, data_dir, "train", with_transitions=False)
+    sampler = make_sampler(train, data_cfg)
     torch.manual_seed(0)
     model = instantiate(cfg.method.model)
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     rng = np.random.default_rng(0)
     gen = torch.Generator().manual_seed(0)
-    bs = int(ds["train"]["batch_size"])
+    bs = int(data_cfg["train"]["batch_size"])
     t_s, t_t, rows = [], [], []
     for i in range(reps + 1):
         t0 = time.perf_counter()

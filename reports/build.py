@@ -56,10 +56,10 @@ def dataset_has_transitions(name: str) -> bool | None:
 
     if not (CONF_DIR / "dataset" / f"{name}.yaml").exists():
         return None
-    ds = compose_config([f"dataset={name}"]).dataset
-    if ds.get("synthetic") is not None:
-        return float(ds.synthetic.get("transition_pairs", 0)) > 0
-    return ds.get("transition_file") is not None
+    data_cfg = compose_config([f"dataset={name}"]).dataset
+    if data_cfg.get("synthetic") is not None:
+        return float(data_cfg.synthetic.get("transition_pairs", 0)) > 0
+    return data_cfg.get("transition_file") is not None
 
 
 def order_datasets(specs: Mapping[str, Any], names: Sequence[str]) -> list[str]:
@@ -86,9 +86,9 @@ def build_all(specs: Mapping[str, Any], runs: pd.DataFrame, datasets: Sequence[s
               names: Sequence[str] | None = None) -> list[Table]:
     """Every requested table (default: all in the specs), built in memory."""
     present = [] if runs.empty else list(runs["tags.dataset"].unique())
-    ds = order_datasets(specs, datasets if datasets else present)
+    ordered = order_datasets(specs, datasets if datasets else present)
     names = list(names) if names else list(specs["tables"])
-    return [build_table(n, specs, runs, table_datasets(specs["tables"][n], ds, runs), over, ddof) for n in names]
+    return [build_table(n, specs, runs, table_datasets(specs["tables"][n], ordered, runs), over, ddof) for n in names]
 
 
 def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out: Path, missing: list[str],

@@ -59,16 +59,15 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def warm_up(resolved: dict[str, Any], output_dir: str) -> None:
     """Generate the dataset and train the cached evaluation classifier once, before workers race for them."""
     from wat.data.dataset import DataError
-    from wat.data.loading import load_split
     from wat.eval_classifier import load_eval_classifier
+    from wat.run import load_data
     from wat.tracking import NullTracker
 
-    ds = resolved["dataset"]
-    data_dir = str(Path(resolved["paths"]["data_dir"]).expanduser().resolve())
+    data_cfg = resolved["dataset"]
     try:
-        train = load_split(ds, data_dir, "train", with_transitions=ds["sampler"]["gt_transi"])
-        test = load_split(ds, data_dir, "test", with_transitions=False)
-        load_eval_classifier(ds, train, test, output_dir, resolved["eval"]["fid_mode"] == "standard", NullTracker())
+        data = load_data(data_cfg, str(Path(resolved["paths"]["data_dir"]).expanduser().resolve()))
+        load_eval_classifier(data_cfg, data.train, data.test, output_dir, resolved["eval"]["fid_mode"] == "standard",
+                             NullTracker())
     except DataError as exc:
         raise SweepError(str(exc)) from None
 

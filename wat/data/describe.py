@@ -24,13 +24,13 @@ log = logging.getLogger("wat.data.describe")
 def describe(cfg: DictConfig) -> dict[str, Any]:
     """Load both splits of ``cfg.dataset`` (generating the embedded data if needed) and summarise them."""
     data_dir = str(Path(cfg.paths.data_dir).expanduser().resolve())
-    ds = OmegaConf.to_container(cfg.dataset, resolve=True)
-    train = load_split(ds, data_dir, "train", with_transitions=True)
-    test = load_split(ds, data_dir, "test", with_transitions=True)
-    s = ds["sampler"]
+    data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
+    train = load_split(data_cfg, data_dir, "train", with_transitions=True)
+    test = load_split(data_cfg, data_dir, "test", with_transitions=True)
+    s = data_cfg["sampler"]
     stats = summarize(train, test, window_fraction=s["window_fraction"], window_min=s["window_min"], step=s["step"],
-                      step_quantile=s["step_quantile"], max_t0=s["max_t0"], stop_window=ds["stop"]["window"],
-                      stop_threshold=ds["stop"]["threshold"])
+                      step_quantile=s["step_quantile"], max_t0=s["max_t0"], stop_window=data_cfg["stop"]["window"],
+                      stop_threshold=data_cfg["stop"]["threshold"])
     stats["files"] = str(train.path.parent)
     return stats
 

@@ -26,12 +26,12 @@ from wat.data.dataset import MotionDataset
 from wat.data.training_sampler import estimate_step, transition_length
 
 
-def _history_features(ds: MotionDataset) -> tuple[np.ndarray, np.ndarray]:
+def _history_features(dataset: MotionDataset) -> tuple[np.ndarray, np.ndarray]:
     feats, labels = [], []
-    for ai, a in enumerate(ds.actions):
-        for s in ds.sequences[a]:
-            h = s[: ds.t_his]
-            feats.append(np.concatenate([h[-1], (h[-1] - h[0]) / max(ds.t_his - 1, 1)]))
+    for ai, a in enumerate(dataset.actions):
+        for s in dataset.sequences[a]:
+            h = s[: dataset.t_his]
+            feats.append(np.concatenate([h[-1], (h[-1] - h[0]) / max(dataset.t_his - 1, 1)]))
             labels.append(ai)
     return np.stack(feats), np.array(labels)
 

@@ -163,7 +163,7 @@ class TrainingSampler:
         if gt_transi and not dataset.transitions:
             raise ValueError(f"gt_transi is on but {dataset.path} has no transition sequences; "
                              "set dataset.transition_file or turn dataset.sampler.gt_transi off")
-        self.ds = dataset
+        self.dataset = dataset
         self.t_his = dataset.t_his
         self.max_len = max_len
         self.padding = padding
@@ -193,8 +193,8 @@ class TrainingSampler:
     # -- one history ----------------------------------------------------------------------------
     def _history(self, rng: np.random.Generator, ai: int) -> tuple[int, int, np.ndarray, np.ndarray]:
         a = self.actions[ai]
-        idx = int(rng.integers(len(self.ds.sequences[a])))
-        seq, raw = self.ds.sequences[a][idx], self.ds.raw[a][idx]
+        idx = int(rng.integers(len(self.dataset.sequences[a])))
+        seq, raw = self.dataset.sequences[a][idx], self.dataset.raw[a][idx]
         n = len(seq)
         start = history_start(n, self.t_his, rng) if self.random_start else 0
         return idx, start, seq[start:], raw[start:]
@@ -206,7 +206,7 @@ class TrainingSampler:
 
     def _try_action(self, rng: np.random.Generator, key: str, bi: int, x_last_raw: np.ndarray) -> tuple | None:
         b = self.actions[bi]
-        cand = self.ds.candidates[key][b]
+        cand = self.dataset.candidates[key][b]
         if self.top_k is not None:
             cand = cand[: self.top_k]
         if cand.size == 0:
@@ -216,10 +216,10 @@ class TrainingSampler:
         else:
             picks = rng.choice(cand, size=min(self.draws, cand.size), replace=False)
         for c in picks:
-            raw = self.ds.raw[b][int(c)]
+            raw = self.dataset.raw[b][int(c)]
             j, d = nearest_frame(raw, x_last_raw, opening_window(len(raw), self.window_fraction, self.window_min))
             t0 = transition_length(d, self.step, self.max_t0)
-            frames = self.ds.sequences[b][int(c)][j:]
+            frames = self.dataset.sequences[b][int(c)][j:]
             if self._fits(len(frames), t0):
                 return frames, t0
         return None
@@ -240,7 +240,7 @@ class TrainingSampler:
                 order = [int(i) for i in rng.permutation(len(self.actions))]
             for bi in order:
                 # official "one": only the first action with a non-empty candidate list is tried
-                if self.pairs == "one" and not self.retry and self.ds.candidates[key][self.actions[bi]].size == 0:
+                if self.pairs == "one" and not self.retry and self.dataset.candidates[key][self.actions[bi]].size == 0:
                     continue
                 got = self._try_action(rng, key, bi, x_last_raw)
                 if got is not None:
