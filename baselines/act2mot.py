@@ -127,12 +127,9 @@ class Act2Mot(Predictor):
             ValueError: on wrong weight keys, an unknown reduction or a probability outside ``[0, 1]``.
         """
         super().__init__()
-        expected = {"rec", "kl"} | ({"stop"} if stop_head else set())
-        if set(weights) != expected:
-            raise ValueError(f"Act2Mot weights must have exactly the keys {sorted(expected)} "
-                             f"(stop_head={stop_head}), got {sorted(weights)}")
-        if rec_reduction not in losses.RECONSTRUCTION_REDUCTIONS:
-            raise ValueError(f"rec_reduction must be one of {losses.RECONSTRUCTION_REDUCTIONS}, got {rec_reduction!r}")
+        weights = losses.check_weights(f"Act2Mot (stop_head={stop_head})", weights,
+                                       ("rec", "kl", "stop") if stop_head else ("rec", "kl"))
+        losses.check_reduction(rec_reduction)
         if not 0.0 <= self_feed_prob <= 1.0:
             raise ValueError(f"self_feed_prob must lie in [0, 1], got {self_feed_prob}")
         self.n_features = n_features
@@ -141,7 +138,7 @@ class Act2Mot(Predictor):
         self.nh = nh
         self.time_counter = time_counter
         self.self_feed_prob = float(self_feed_prob)
-        self.weights = {k: float(v) for k, v in weights.items()}
+        self.weights = weights
         self.rec_reduction = rec_reduction
         n_cond = n_action + nh_history + (1 if time_counter else 0)
         self.history_rnn = nn.GRU(n_features, nh_history, batch_first=True)

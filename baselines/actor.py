@@ -77,14 +77,12 @@ class ACTOR(Predictor):
             ValueError: on wrong weight keys or an unknown reduction.
         """
         super().__init__()
-        if set(weights) != {"rec", "kl"}:
-            raise ValueError(f"ACTOR weights must have exactly the keys ['kl', 'rec'], got {sorted(weights)}")
-        if rec_reduction not in losses.RECONSTRUCTION_REDUCTIONS:
-            raise ValueError(f"rec_reduction must be one of {losses.RECONSTRUCTION_REDUCTIONS}, got {rec_reduction!r}")
+        weights = losses.check_weights("ACTOR", weights, ("rec", "kl"))
+        losses.check_reduction(rec_reduction)
         self.n_features = n_features
         self.n_action = n_action
         self.d_model = d_model
-        self.weights = {k: float(v) for k, v in weights.items()}
+        self.weights = weights
         self.rec_reduction = rec_reduction
 
         sizes = LayerSizes(d_model=d_model, n_head=n_head, d_ff=d_ff, dropout=dropout)

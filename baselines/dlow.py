@@ -48,6 +48,7 @@ from torch import Tensor, nn
 from wat import losses
 from wat.models.backbones.rnn import MLP, RNNBackbone
 from wat.models.predictor import Predictor
+from wat.train import CHECKPOINT
 from wat.types import MotionBatch
 
 VAE_TERMS: tuple[str, ...] = ("rec", "v", "kl")
@@ -55,12 +56,6 @@ VAE_TERMS: tuple[str, ...] = ("rec", "v", "kl")
 
 DLOW_TERMS: tuple[str, ...] = ("kl", "div", "rec")
 """Loss terms of :class:`DLow` (keys of its ``weights``)."""
-
-
-def _check_keys(cls: str, weights: Mapping[str, float], keys: tuple[str, ...]) -> dict[str, float]:
-    if set(weights) != set(keys):
-        raise ValueError(f"{cls} weights must have exactly the keys {sorted(keys)}, got {sorted(weights)}")
-    return {k: float(weights[k]) for k in keys}
 
 
 class DLowNet(RNNBackbone):
@@ -122,10 +117,8 @@ class DLowVAE(Predictor):
             ValueError: on wrong weight keys or an unknown reduction.
         """
         super().__init__()
-        self.weights = _check_keys("DLowVAE", weights, VAE_TERMS)
-        if rec_reduction not in losses.RECONSTRUCTION_REDUCTIONS:
-            raise ValueError(f"rec_reduction must be one of {losses.RECONSTRUCTION_REDUCTIONS}, got {rec_reduction!r}")
-        self.rec_reduction = rec_reduction
+        self.weights = losses.check_weights("DLowVAE", weights, VAE_TERMS)
+        self.rec_reduction = losses.check_reduction(rec_reduction)
         self.net = DLowNet(n_features=n_features, n_action=n_action, nz=nz, nh_rnn=nh_rnn, nh_mlp=list(nh_mlp))
         self.n_features, self.n_action, self.nz = n_features, n_action, nz
 
@@ -204,7 +197,7 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
         raise ValueError(f"stage1_run_id {run_id} is a '{method}' run; DLow's stage 1 must be a dlow_vae run")
     with tempfile.TemporaryDirectory() as dst:
         try:
-            path = client.download_artifacts(run_id, "last.pt", dst)
+            path = client.download_artifacts(run_id, CHECKPOINT, dst)
         except Exception as exc:  # MLflow raises several types for a missing artifact
             raise ValueError(f"run {run_id} in {tracking_uri} has no 'last.pt' artifact (unfinished run?)") from exc
         checkpoint = torch.load(path, map_location="cpu", weights_only=False)
@@ -249,7 +242,7 @@ class DLow(Predictor):
                              "method=dlow_vae run (see conf/method/dlow.yaml)")
         if k < 2:
             raise ValueError(f"DLow needs k >= 2 codes (its diversity term compares pairs), got {k}")
-        self.weights = _check_keys("DLow", weights, DLOW_TERMS)
+        self.weights = losses.check_weights("DLow", weights, DLOW_TERMS)
         self.k = k
         self.fixed_k = k  # Predictor contract: sample() draws exactly k
         self.d_scale = float(d_scale)

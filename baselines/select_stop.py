@@ -25,14 +25,15 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from baselines.act2mot import build_stop_strategy
+from baselines.act2mot import STOP_STRATEGIES, build_stop_strategy
 from wat.config import register_resolvers
-from wat.data.loading import horizon as prediction_horizon
-from wat.data.loading import load_split
+from wat.data.loading import horizon_of, load_split
 from wat.evaluate import draw_histories, gt_futures
 from wat.metrics import ade_dtw, stop_lengths
+from wat.rng import torch_global_seed
 
-CANDIDATES = ("variance", "fixed_length", "sampled_length", "smoothed_variance")
+CANDIDATES = tuple(s for s in STOP_STRATEGIES if s != "learned_head")
+"""The strategies that are functions of the motion (the learned head needs the model's stop probabilities)."""
 
 
 @torch.no_grad()
@@ -42,7 +43,7 @@ def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, data
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     t_his = train.t_his
-    horizon = prediction_horizon(data_cfg)
+    horizon = horizon_of(data_cfg)
     hist = draw_histories(train, histories, rng)
     x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist]))
     labels = torch.tensor([a for a, _ in hist])
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> None:
     cfg = OmegaConf.create(ck["meta"]["config"])
     data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
     train = load_split(data_cfg, cfg.paths.data_dir, "train", with_transitions=False)
-    model = instantiate(cfg.method.model)
+    with torch_global_seed(a.seed):  # initialisation, replaced by the checkpoint's weights below
+        model = instantiate(cfg.method.model)
     model.load_state_dict(ck["model"])
     model.eval()
     stop_cfg = {k: v for k, v in OmegaConf.to_container(cfg.method.stop, resolve=True).items()

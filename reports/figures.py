@@ -28,7 +28,6 @@ from reports.runs import download_artifact, select_runs
 
 log = logging.getLogger("reports")
 
-ARTIFACT = "eval_samples.npz"
 HISTORY_COLOUR = "#d6589a"  # the paper's pink history
 FUTURE_COLOURS = ("#e0a800", "#2a7fb8")  # futures (alternating per step in a sequence)
 
@@ -99,11 +98,13 @@ def _load(uri: str, run: pd.Series, tmp: str, cache: dict[str, Any]) -> dict[str
 
 
 def _download(uri: str, run: pd.Series, tmp: str) -> dict[str, np.ndarray] | None:
+    from wat.run import SAMPLES  # the file name run() logs the samples under
+
     os.environ.setdefault("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", "false")
     try:
-        path = download_artifact(uri, str(run["run_id"]), ARTIFACT, tmp + "/" + str(run["run_id"]))
+        path = download_artifact(uri, str(run["run_id"]), SAMPLES, tmp + "/" + str(run["run_id"]))
     except Exception as exc:  # a run from before the artifact existed
-        log.warning("run %s has no %s (%s); left out of the figures", run["run_id"], ARTIFACT, type(exc).__name__)
+        log.warning("run %s has no %s (%s); left out of the figures", run["run_id"], SAMPLES, type(exc).__name__)
         return None
     with np.load(path) as z:
         return {k: z[k] for k in z.files}

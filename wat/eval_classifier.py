@@ -209,7 +209,7 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         info = {"dataset": data_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
                 "train_accuracy": acc["train"], "test_accuracy": acc["test"]}
         atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info, "settings": dict(settings)}))
-        (folder / "info.json").write_text(json.dumps(info, indent=1))
+        atomic_write(folder / "info.json", lambda f: f.write_text(json.dumps(info, indent=1)))
         log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
                  info["test_accuracy"])
     gt = {}

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from wat.data.dataset import MotionDataset
-from wat.data.loading import horizon as prediction_horizon
+from wat.data.loading import horizon_of
 from wat.data.training_sampler import history_start
 from wat.eval_classifier import EvalClassifier
 from wat.metrics import (
@@ -103,7 +103,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     gen = torch.Generator().manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
     t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
-    horizon, div_frames = prediction_horizon(data_cfg), int(data_cfg["max_len"]) - t_his
+    horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["histories_per_action"]), rng)
     per_group: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
     group_lens: list[torch.Tensor] = []
@@ -124,7 +124,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["div"] += diversity(y[:, :, :div_frames]).tolist()
         per_group["div_w"] += diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])).tolist()
         if classifier is not None:
-            f, ok = _perceive(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
+            f, ok = _classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
         group_lens.append(lens)
@@ -143,7 +143,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     return out, groups
 
 
-def _perceive(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
+def _classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
               ) -> tuple[torch.Tensor, torch.Tensor]:
     """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames."""
     dt = next(p.model.parameters()).dtype
@@ -188,7 +188,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
     gen = torch.Generator().manual_seed(seed + 4)
     stop_gen = torch.Generator().manual_seed(seed + 5)
     t_his, n_act, k, steps = test_set.t_his, len(test_set.actions), int(eval_cfg["k"]), int(eval_cfg["chain_steps"])
-    horizon, div_frames = prediction_horizon(data_cfg), int(data_cfg["max_len"]) - t_his
+    horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["chain_histories_per_action"]), rng)
     x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(dtype)  # (B, t_his, D)
     b = len(hist)
@@ -205,7 +205,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
                "div_w": float(diversity_dtw(yk, lens, backend=str(eval_cfg["dtw_backend"])).mean()),
                "pred_len": float(lens.float().mean())}
         if classifier is not None:
-            f, ok = _perceive(classifier, full, stop, lab)
+            f, ok = _classify_at_stop(classifier, full, stop, lab)
             res.update(_distribution_scores(classifier, f, ok))
         out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
         cur = cur_next
@@ -258,7 +258,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     gen = torch.Generator().manual_seed(seed + 7)
     stop_gen = torch.Generator().manual_seed(seed + 8)
     t_his, n_act, n = test_set.t_his, len(test_set.actions), model.fixed_k or int(eval_cfg["figure_samples"])
-    horizon = prediction_horizon(data_cfg)
+    horizon = horizon_of(data_cfg)
     hist = draw_histories(test_set, 1, rng)
     ai, seq = hist[int(rng.integers(len(hist)))]
     x = torch.from_numpy(seq[:t_his]).to(dtype)[None]  # (1, t_his, D)

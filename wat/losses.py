@@ -28,7 +28,7 @@ sub-gradient where the vector is exactly zero, instead of the ``0 * inf = NaN`` 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 
 import torch
 from torch import Tensor
@@ -247,6 +247,32 @@ def kl_gaussians(mu_q: Tensor, logvar_q: Tensor, mu_p: Tensor, logvar_p: Tensor)
     diff = mu_q - mu_p
     terms = logvar_p - logvar_q + torch.exp(logvar_q - logvar_p) + diff * diff * torch.exp(-logvar_p) - 1.0
     return 0.5 * terms.sum(dim=-1)
+
+
+def check_weights(owner: str, weights: Mapping[str, float], keys: Iterable[str]) -> dict[str, float]:
+    """A method's loss weights as floats, checked to have exactly ``keys`` (a constructor's guard).
+
+    Args:
+        owner: who asks (named in the error), e.g. ``"ACTOR"``.
+        weights: name -> weight, from the config.
+        keys: the names of the method's loss terms.
+
+    Raises:
+        ValueError: naming the missing and the unexpected keys.
+    """
+    order = list(keys)
+    want, got = set(order), set(weights)
+    if got != want:
+        raise ValueError(f"{owner} weights must have exactly the keys {sorted(want)}; missing {sorted(want - got)}, "
+                         f"unexpected {sorted(got - want)}")
+    return {k: float(weights[k]) for k in order}
+
+
+def check_reduction(reduction: str) -> str:
+    """``reduction`` if it is one of :data:`RECONSTRUCTION_REDUCTIONS` (a constructor's guard), else ValueError."""
+    if reduction not in RECONSTRUCTION_REDUCTIONS:
+        raise ValueError(f"rec_reduction must be one of {RECONSTRUCTION_REDUCTIONS}, got {reduction!r}")
+    return reduction
 
 
 def weighted_sum(terms: Mapping[str, Tensor], weights: Mapping[str, float]) -> Tensor:

@@ -19,8 +19,8 @@ import torch
 def derive_seed(*entropy: int) -> int:
     """A 32-bit seed derived from integers with numpy's ``SeedSequence``.
 
-    Used for every per-epoch and per-trial seed: ``derive_seed(seed, epoch)`` (the trainer's and the
-    classifier's epochs), ``derive_seed(study_seed, trial_number)`` (a sweep trial's TPE sampler).
+    Used for ``derive_seed(seed, epoch)`` (the trainer's epoch generators, the classifier's dropout) and
+    ``derive_seed(study_seed, trial_number)`` (a sweep trial's TPE sampler).
 
     Args:
         entropy: the integers (e.g. a run seed and an epoch number); order matters.

@@ -27,13 +27,14 @@ from omegaconf import DictConfig, OmegaConf
 from wat.config import config_hash, expand_all, register_resolvers
 from wat.data.dataset import DataError, MotionDataset
 from wat.data.loading import load_split, make_sampler, split_paths
+from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
 from wat.eval_classifier import load_eval_classifier
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write
 from wat.rng import torch_global_seed
 from wat.tracking import MLflowTracker, NullTracker, Tracker, flatten, tracking_uri
-from wat.train import EpochCallback, NonFiniteLossError, Trainer
+from wat.train import CHECKPOINT, EpochCallback, NonFiniteLossError, Trainer
 
 log = logging.getLogger("wat.run")
 
@@ -95,15 +96,6 @@ def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
     val_sampler = make_sampler(test, {**data_cfg, "sampler": {**data_cfg["sampler"], "gt_transi": False,
                                                               "step": sampler.step}})
     return RunData(train, test, sampler, val_sampler)
-
-
-def dataset_statistics(train: MotionDataset, test: MotionDataset) -> dict[str, float]:
-    """Table-1 numbers of the run's data: length range (frames), sequences per split, transitions, actions."""
-    lengths = np.concatenate([*train.lengths().values(), *test.lengths().values()])
-    pairs = {(t.acts[0], t.acts[-1]) for t in train.transitions}
-    return {"data_len_min": float(lengths.min()), "data_len_max": float(lengths.max()), "data_train": float(len(train)),
-            "data_test": float(len(test)), "data_transitions": float(len(train.transitions)),
-            "data_transition_pairs": float(len(pairs)), "data_actions": float(len(train.actions))}
 
 
 def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.ndarray], test: MotionDataset) -> Path:
@@ -203,10 +195,10 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
                                           eval_cfg["fid_mode"] == "standard", tracker)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
         scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn)
-        scores = {"params": float(n_params), **scores, **dataset_statistics(data.train, data.test)}
+        scores = {"params": float(n_params), **scores, **table1_statistics(data.train, data.test)}
         tracker.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
-        tracker.log_artifact(rdir / "last.pt")
+        tracker.log_artifact(rdir / CHECKPOINT)
         show = showcase(model, data.test, eval_cfg, data_cfg, trainer.dtype, stop_fn)
         tracker.log_artifact(save_samples(rdir / SAMPLES, groups, show, data.test))
         mark_finished(rdir, metrics)

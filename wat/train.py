@@ -38,6 +38,8 @@ from wat.tracking import Tracker
 log = logging.getLogger(__name__)
 
 DTYPES = {"float32": torch.float32, "float64": torch.float64}
+CHECKPOINT = "last.pt"
+"""File name of a run's checkpoint in its run directory (and of its MLflow artifact)."""
 EpochCallback = Callable[[int, Mapping[str, float]], None]
 
 
@@ -178,7 +180,7 @@ class Trainer:
         model.to(dtype=self.dtype)
         opt, sched = adam_with_schedule(model.parameters(), lr=self.lr, epochs=self.epochs, epochs_fix=self.epochs_fix)
         run_dir.mkdir(parents=True, exist_ok=True)
-        last = run_dir / "last.pt"
+        last = run_dir / CHECKPOINT
         start, history, resumed = 0, [], None
         if last.exists():
             ck = torch.load(last, map_location="cpu", weights_only=False)

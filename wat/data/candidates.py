@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from wat.files import atomic_write
+
 
 def opening_window(length: int, window_fraction: float, window_min: int) -> int:
     """Number of opening frames searched for the nearest frame (official: ``max(T // 10, 25)``).
@@ -135,9 +137,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {a.inp}: sequence data['{short[0][0]}'][{short[0][1]}] is shorter than --t-his", file=sys.stderr)
         return 1
     cand = build_candidates(poses, a.t_his, a.window_fraction, a.window_min, a.top_k)
-    tmp = a.out.with_suffix(".tmp.npz")
-    np.savez(tmp, data=np.array(data, dtype=object), data_cand=np.array(cand, dtype=object))
-    tmp.replace(a.out)
+    arrays = {"data": np.array(data, dtype=object), "data_cand": np.array(cand, dtype=object)}
+    atomic_write(a.out, lambda f: np.savez(f, **arrays))
     print(f"wrote {a.out}: data_cand for {len(cand)} sequences")
     return 0
 

@@ -66,6 +66,6 @@ def make_sampler(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> Trainin
     return TrainingSampler(dataset, max_len=int(data_cfg["max_len"]), **s)
 
 
-def horizon(data_cfg: Mapping[str, Any]) -> int:
+def horizon_of(data_cfg: Mapping[str, Any]) -> int:
     """The prediction horizon ``H`` of a dataset config (:func:`wat.data.training_sampler.prediction_horizon`)."""
     return prediction_horizon(int(data_cfg["max_len"]), int(data_cfg["t_his"]), int(data_cfg["sampler"]["padding"]))

@@ -313,6 +313,9 @@ def forward_kinematics(poses: Tensor, offsets: Tensor | None = None) -> Tensor:
 def bone_lengths(joints: Tensor) -> Tensor:
     """Length of every bone (non-root joint to its parent).
 
+    Nothing in the pipeline calls it; it stays as the public check that joint positions respect the
+    skeleton (rigid bones), which the tests apply to the forward kinematics.
+
     Args:
         joints: ``(..., 24, 3)`` joint positions.
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from wat.data.candidates import nearest_frame_distances
 from wat.data.dataset import MotionDataset
-from wat.data.training_sampler import estimate_step, transition_length
+from wat.data.training_sampler import resolve_step, transition_length
 
 
 def _history_features(dataset: MotionDataset) -> tuple[np.ndarray, np.ndarray]:
@@ -47,18 +47,30 @@ def history_centroid_accuracy(train: MotionDataset, test: MotionDataset) -> floa
     return float((pred == yte).mean() * 100)
 
 
+def table1_statistics(train: MotionDataset, test: MotionDataset) -> dict[str, float]:
+    """Table-1 numbers: length range (frames), sequences per split, transitions, transition pairs, actions.
+
+    Every run logs them as metrics (``data_*``), and ``reports`` builds Table 1 from them.
+    """
+    lengths = np.concatenate([*train.lengths().values(), *test.lengths().values()])
+    pairs = {(t.acts[0], t.acts[-1]) for t in train.transitions}
+    return {"data_len_min": float(lengths.min()), "data_len_max": float(lengths.max()), "data_train": float(len(train)),
+            "data_test": float(len(test)), "data_transitions": float(len(train.transitions)),
+            "data_transition_pairs": float(len(pairs)), "data_actions": float(len(train.actions))}
+
+
 def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: float, window_min: int,
               step: float | str, step_quantile: float, max_t0: int, stop_window: int,
               stop_threshold: float) -> dict[str, Any]:
     """Statistics of a dataset (see the module docstring). All values are plain Python types."""
+    t1 = table1_statistics(train, test)
     tr_len, te_len = train.lengths(), test.lengths()
-    lengths = np.concatenate(list(tr_len.values()) + list(te_len.values()))
     per_action = {}
     for a in train.actions:
         la = np.concatenate([tr_len[a], te_len[a]])
         per_action[a] = {"min": int(la.min()), "median": float(np.median(la)), "max": int(la.max()),
                          "ratio": round(float(la.max() / la.min()), 2)}
-    step_v = estimate_step(train.raw, step_quantile) if step == "auto" else float(step)
+    step_v = resolve_step(step, train.raw, step_quantile)
     same, other, t0s = [], [], []
     for a in test.actions:
         last = np.stack([s[test.t_his - 1] for s in test.raw[a]])
@@ -72,16 +84,15 @@ def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: flo
     disp = np.concatenate([np.linalg.norm(np.diff(s, axis=0), axis=1) for s in all_seqs])
     tails = [s[-stop_window:] for s in all_seqs]
     settled = np.mean([np.linalg.norm(t - t.mean(0), axis=1).mean() < stop_threshold for t in tails])
-    pairs = {(t.acts[0], t.acts[-1]) for t in train.transitions}
     n_pairs = len(train.actions) * (len(train.actions) - 1)
     t0 = np.array(t0s)
     return {
-        "actions": len(train.actions),
-        "motion_len": f"{int(lengths.min())}-{int(lengths.max())}",
-        "train": len(train),
-        "test": len(test),
-        "transitions": len(train.transitions),
-        "transition_pairs": f"{len(pairs)}/{n_pairs}",
+        "actions": int(t1["data_actions"]),
+        "motion_len": f"{int(t1['data_len_min'])}-{int(t1['data_len_max'])}",
+        "train": int(t1["data_train"]),
+        "test": int(t1["data_test"]),
+        "transitions": int(t1["data_transitions"]),
+        "transition_pairs": f"{int(t1['data_transition_pairs'])}/{n_pairs}",
         "history_centroid_acc": round(history_centroid_accuracy(train, test), 1),
         "chance_acc": round(100.0 / len(train.actions), 1),
         "last_pose_to_other_action_median": round(float(np.median(other)), 3) if other else None,

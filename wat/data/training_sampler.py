@@ -51,6 +51,11 @@ def estimate_step(sequences: dict[str, list[np.ndarray]], quantile: float) -> fl
     return float(np.quantile(moving if moving.size else disp, quantile))
 
 
+def resolve_step(step: float | str, sequences: dict[str, list[np.ndarray]], quantile: float) -> float:
+    """The transition speed a config asks for: ``step`` itself, or :func:`estimate_step` when it is ``auto``."""
+    return estimate_step(sequences, quantile) if step == "auto" else float(step)
+
+
 def nearest_frame(candidate: np.ndarray, pose: np.ndarray, window: int) -> tuple[int, float]:
     """Index and distance of the frame of ``candidate[:window]`` nearest to ``pose`` (first on ties).
 
@@ -178,7 +183,7 @@ class TrainingSampler:
         self.draws = candidate_draws
         self.draw_repl = draw_with_replacement
         self.length_check = length_check
-        self.step = estimate_step(dataset.raw, step_quantile) if step == "auto" else float(step)
+        self.step = resolve_step(step, dataset.raw, step_quantile)
         if self.step <= 0:
             raise ValueError(f"dataset.sampler.step must be positive, got {self.step}")
         self.max_t0 = max_t0

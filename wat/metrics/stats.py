@@ -33,7 +33,8 @@ def mean_std(values: Sequence[float] | np.ndarray, ddof: int = 0) -> tuple[float
 def ci95(values: Sequence[float] | np.ndarray) -> float:
     """Half-width of the normal-approximation 95 % interval of the mean: ``1.96 · s / sqrt(n)``.
 
-    ``s`` is the sample standard deviation (``ddof = 1``); 0 for a single value.
+    ``s`` is the sample standard deviation (``ddof = 1``); 0 for a single value. The tables report the
+    paper's ± std (:func:`mean_std`); this stays as the public helper for users who report intervals.
 
     Args:
         values: ``(n,)`` values, ``n >= 1``.

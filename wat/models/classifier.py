@@ -37,6 +37,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from wat.data.dataset import DataError
+
 __all__ = [
     "ActionClassifier",
     "ClassifierFileError",
@@ -50,7 +52,7 @@ _BABEL_DROPOUT = 0.1
 _MLP_KEY = re.compile(r"^c_mlp\.affine_layers\.(\d+)\.(0\.)?weight$")
 
 
-class ClassifierFileError(ValueError):
+class ClassifierFileError(DataError):
     """A missing or malformed classifier checkpoint or GT-statistics file (one-line message)."""
 
 

@@ -72,19 +72,10 @@ class WAT(Predictor):
             ValueError: on wrong weight keys or an unknown ``rec_reduction``.
         """
         super().__init__()
-        keys = set(weights)
-        if keys != set(LOSS_TERMS):
-            missing, unexpected = sorted(set(LOSS_TERMS) - keys), sorted(keys - set(LOSS_TERMS))
-            raise ValueError(
-                f"weights must have exactly the keys {list(LOSS_TERMS)}; "
-                f"missing {missing}, unexpected {unexpected}"
-            )
-        if rec_reduction not in losses.RECONSTRUCTION_REDUCTIONS:
-            raise ValueError(
-                f"rec_reduction must be one of {losses.RECONSTRUCTION_REDUCTIONS}, got {rec_reduction!r}"
-            )
+        weights = losses.check_weights("WAT", weights, LOSS_TERMS)
+        losses.check_reduction(rec_reduction)
         self.backbone = backbone
-        self.weights = {k: float(weights[k]) for k in LOSS_TERMS}
+        self.weights = weights
         self.smooth_length = smooth_length
         self.smooth_basis = smooth_basis
         self.smooth_squared = smooth_squared
