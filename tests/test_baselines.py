@@ -64,9 +64,9 @@ pytestmark = pytest.mark.usefixtures("single_thread")
 def batch(tmp_path_factory: pytest.TempPathFactory) -> MotionBatch:
     """3 histories (plus their pseudo transitions) of the embedded data, horizon cropped to ``H_TEST``."""
     d = tmp_path_factory.mktemp("data")
-    ds = resolved(compose_cfg([f"paths.data_dir={d}"]), "dataset")
-    assert ds["sampler"]["weakly_sup"]
-    sampler = make_sampler(load_split(ds, str(d), "train", with_transitions=False), ds)
+    data_cfg = resolved(compose_cfg([f"paths.data_dir={d}"]), "dataset")
+    assert data_cfg["sampler"]["weakly_sup"]
+    sampler = make_sampler(load_split(data_cfg, str(d), "train", with_transitions=False), data_cfg)
     full = sampler.sample(3, np.random.default_rng(0))
     b = MotionBatch(history=full.history, future=full.future[:, :H_TEST], mask=full.mask[:, :H_TEST],
                     end_index=full.end_index.clamp(max=H_TEST - 1), t0=full.t0, action=full.action,
@@ -376,10 +376,10 @@ def test_stop_strategies() -> None:
 def test_stop_strategy_from_config(tmp_path: Path) -> None:
     """The ``stop`` node of act2mot.yaml is a Hydra partial completed with the training split."""
     cfg = compose_cfg(["method=act2mot", f"paths.data_dir={tmp_path}"])
-    ds = resolved(cfg, "dataset")
-    train = load_split(ds, str(tmp_path), "train", with_transitions=False)
+    data_cfg = resolved(cfg, "dataset")
+    train = load_split(data_cfg, str(tmp_path), "train", with_transitions=False)
     assert cfg.method.stop.strategy in STOP_STRATEGIES
-    t_total = train.t_his + ds["max_len"] - train.t_his + ds["sampler"]["padding"]
+    t_total = train.t_his + data_cfg["max_len"] - train.t_his + data_cfg["sampler"]["padding"]
     motion = torch.zeros(4, t_total, train.n_features)
     action = torch.tensor([0, 1, 2, 3])
     for name in STOP_STRATEGIES:
@@ -390,7 +390,7 @@ def test_stop_strategy_from_config(tmp_path: Path) -> None:
             continue
         stop = factory(dataset=train)(motion, action, torch.Generator().manual_seed(0))
         assert stop.shape == (4,) and stop.dtype == torch.int64
-        assert ((stop >= ds["min_len"] - 1) & (stop <= t_total - 1)).all()
+        assert ((stop >= data_cfg["min_len"] - 1) & (stop <= t_total - 1)).all()
     stop = instantiate(cfg.method.stop, strategy="sampled_length")(dataset=train)
     lens = stop(motion.repeat(50, 1, 1), torch.zeros(200, dtype=torch.long), torch.Generator().manual_seed(0))
     pool = {len(s) - train.t_his for s in train.sequences[train.actions[0]]}

@@ -162,8 +162,8 @@ def build_model(cfg: DictConfig, monkeypatch: pytest.MonkeyPatch) -> Predictor:
 def check_model(model: Predictor, cfg: dict[str, Any], k: int = 2) -> None:
     """A predictor with parameters, sized for the dataset, sampling ``(B, K, H, D)`` on a tiny batch
     (the last action label included: the label embedding covers every action)."""
-    ds = cfg["dataset"]
-    d, n_action = ds["n_features"], len(ds["actions"])
+    data_cfg = cfg["dataset"]
+    d, n_action = data_cfg["n_features"], len(data_cfg["actions"])
     assert isinstance(model, Predictor)
     assert sum(p.numel() for p in model.parameters() if p.requires_grad) > 0
     for part in (model, getattr(model, "backbone", None), getattr(model, "net", None), getattr(model, "vae", None)):
@@ -173,39 +173,40 @@ def check_model(model: Predictor, cfg: dict[str, Any], k: int = 2) -> None:
     if "weights" in p:  # the objective the config asks for
         assert model.weights == {term: float(w) for term, w in p["weights"].items()}
     if "rec_reduction" in p:
-        assert model.rec_reduction == ds["rec_reduction"]
+        assert model.rec_reduction == data_cfg["rec_reduction"]
     k = model.fixed_k or k
     if model.fixed_k is not None:
         assert model.fixed_k == cfg["eval"]["k"]  # DLow's K codes are the protocol's samples per label
     g = torch.Generator().manual_seed(0)
-    history = torch.randn(2, ds["t_his"], d, generator=g)
+    history = torch.randn(2, data_cfg["t_his"], d, generator=g)
     model.eval()
     with torch.no_grad():
         y = model.sample(history, torch.tensor([0, n_action - 1]), k, 4, g)
     assert y.shape == (2, k, 4, d) and torch.isfinite(y).all()
 
 
-def fake_train_split(ds: dict[str, Any]) -> SimpleNamespace:
+def fake_train_split(data_cfg: dict[str, Any]) -> SimpleNamespace:
     """What a stop strategy reads of the training split, without data: action ``i`` has two sequences whose
     futures are ``min_len - t_his + 5 + i -+ 2`` frames long (mean total length ``min_len + 5 + i``)."""
-    t_his, d = ds["t_his"], ds["n_features"]
-    futures = {a: [ds["min_len"] - t_his + 5 + i + s for s in (-2, 2)] for i, a in enumerate(ds["actions"])}
+    t_his, d = data_cfg["t_his"], data_cfg["n_features"]
+    futures = {a: [data_cfg["min_len"] - t_his + 5 + i + s for s in (-2, 2)] for i, a in enumerate(data_cfg["actions"])}
     sequences = {a: [np.zeros((t_his + f, d), np.float32) for f in fs] for a, fs in futures.items()}
-    return SimpleNamespace(t_his=t_his, actions=list(ds["actions"]), n_features=d, sequences=sequences)
+    return SimpleNamespace(t_his=t_his, actions=list(data_cfg["actions"]), n_features=d, sequences=sequences)
 
 
 def check_stop(factory: Any, cfg: dict[str, Any]) -> None:
     """The method's stop strategy, completed with a training split, returns stop frames within the motion."""
-    ds = cfg["dataset"]
-    n_action = len(ds["actions"])
-    t_total = ds["t_his"] + prediction_horizon(ds["max_len"], ds["t_his"], ds["sampler"]["padding"])
-    stop = factory(dataset=fake_train_split(ds))
-    motion = torch.zeros(n_action, t_total, ds["n_features"])
+    data_cfg = cfg["dataset"]
+    n_action = len(data_cfg["actions"])
+    t_total = data_cfg["t_his"] + prediction_horizon(data_cfg["max_len"], data_cfg["t_his"],
+                                                     data_cfg["sampler"]["padding"])
+    stop = factory(dataset=fake_train_split(data_cfg))
+    motion = torch.zeros(n_action, t_total, data_cfg["n_features"])
     frames = stop(motion, torch.arange(n_action), torch.Generator().manual_seed(0))
     assert frames.shape == (n_action,) and frames.dtype == torch.int64
-    assert ((frames >= ds["min_len"] - 1) & (frames <= t_total - 1)).all()
+    assert ((frames >= data_cfg["min_len"] - 1) & (frames <= t_total - 1)).all()
     if cfg["method"]["stop"]["strategy"] == "fixed_length":  # the action's mean training length, last frame index
-        assert frames.tolist() == [ds["min_len"] + 4 + i for i in range(n_action)]
+        assert frames.tolist() == [data_cfg["min_len"] + 4 + i for i in range(n_action)]
 
 
 def check_build(cfg: DictConfig, monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
@@ -295,61 +296,63 @@ MIRRORS = {"synthetic_grab": "grab", "synthetic_ntu": "ntu", "synthetic_babel": 
 @pytest.mark.parametrize("dataset", options("dataset"))
 def test_dataset_option_numbers_are_consistent(dataset: str) -> None:
     r = plain(compose(f"dataset={dataset}"))
-    ds = r["dataset"]
-    assert ds["name"] == dataset and ds["variant"] in ("arrays", "dicts") and ds["fps"] > 0
-    assert 0 < ds["t_his"] < ds["min_len"] <= ds["max_len"]
-    acts = ds["actions"]
+    data_cfg = r["dataset"]
+    assert data_cfg["name"] == dataset and data_cfg["variant"] in ("arrays", "dicts") and data_cfg["fps"] > 0
+    assert 0 < data_cfg["t_his"] < data_cfg["min_len"] <= data_cfg["max_len"]
+    acts = data_cfg["actions"]
     assert acts and len(set(acts)) == len(acts) and all(isinstance(a, str) and a for a in acts)
-    fi = ds["feature_index"]
+    fi = data_cfg["feature_index"]
     if fi is None:
-        assert ds["n_features"] == ds["stored_dim"]
+        assert data_cfg["n_features"] == data_cfg["stored_dim"]
     else:
-        assert len(fi) == ds["n_features"] < ds["stored_dim"] and fi == sorted(set(fi))
-        assert 0 <= fi[0] and fi[-1] < ds["stored_dim"]
+        assert len(fi) == data_cfg["n_features"] < data_cfg["stored_dim"] and fi == sorted(set(fi))
+        assert 0 <= fi[0] and fi[-1] < data_cfg["stored_dim"]
     # losses and optimiser per backbone (paper Sec. 4.2: BABEL's lr and weights differ from the other datasets')
-    assert set(ds["weights"]) == set(ds["lr"]) == set(options("backbone"))
+    assert set(data_cfg["weights"]) == set(data_cfg["lr"]) == set(options("backbone"))
     babel_like = dataset in ("babel", "synthetic_babel")
     for bb, (lr, rec, smooth) in {"rnn": (1e-3, 50.0, 10.0) if babel_like else (2e-3, 100.0, 100.0),
                                   "transformer": (1e-4, 100.0, 10.0) if babel_like else (5e-4, 1000.0, 100.0)}.items():
-        w = ds["weights"][bb]
+        w = data_cfg["weights"][bb]
         assert set(w) == set(LOSS_TERMS) and all(v >= 0 for v in w.values())
-        assert (ds["lr"][bb], w["rec"], w["smooth"]) == pytest.approx((lr, rec, smooth))
-    assert ds["rec_reduction"] in RECONSTRUCTION_REDUCTIONS
-    assert ds["rnn"]["nz"] > 0 and ds["rnn"]["nh_rnn"] > 0 and ds["rnn"]["nh_mlp"] and min(ds["rnn"]["nh_mlp"]) > 0
+        assert (data_cfg["lr"][bb], w["rec"], w["smooth"]) == pytest.approx((lr, rec, smooth))
+    assert data_cfg["rec_reduction"] in RECONSTRUCTION_REDUCTIONS
+    rnn = data_cfg["rnn"]
+    assert rnn["nz"] > 0 and rnn["nh_rnn"] > 0 and rnn["nh_mlp"] and min(rnn["nh_mlp"]) > 0
     # the weakly-supervised sampler: exactly the keyword arguments TrainingSampler takes, with valid values
-    s = ds["sampler"]
+    s = data_cfg["sampler"]
     sig = set(inspect.signature(TrainingSampler.__init__).parameters) - {"self", "dataset", "max_len"}
     assert set(s) == sig
     assert s["padding"] >= 0 and 0 <= s["gt_transi_prob"] <= 1 and s["candidate_draws"] >= 1 and s["max_t0"] >= 0
     assert s["pairs_per_history"] in ("one", "all") and s["length_check"] in ("sequence", "horizon")
     assert s["step"] == "auto" or float(s["step"]) > 0
-    assert 0 < s["step_quantile"] < 1 and 0 < s["window_fraction"] <= 1 and 1 <= s["window_min"] < ds["max_len"]
+    assert 0 < s["step_quantile"] < 1 and 0 < s["window_fraction"] <= 1 and 1 <= s["window_min"] < data_cfg["max_len"]
     assert s["candidate_top_k"] is None or s["candidate_top_k"] >= 1
     # eq. 8: a static motion stops at the earliest allowed frame (min_len - 1), a moving one never does
-    st = ds["stop"]
+    st = data_cfg["stop"]
     assert st["window"] >= 1 and st["threshold"] > 0 and set(st) == {"window", "threshold"}
-    static = torch.zeros(1, ds["max_len"], 3)
-    assert stop_frames(static, st["window"], st["threshold"], ds["min_len"]).item() == ds["min_len"] - 1
-    moving = torch.arange(ds["max_len"], dtype=torch.float32).view(1, -1, 1).repeat(1, 1, 3)
-    assert stop_frames(moving, st["window"], st["threshold"], ds["min_len"]).item() == ds["max_len"] - 1
-    assert 1 <= ds["train"]["batch_size"] <= ds["train"]["samples_per_epoch"]
-    c = ds["classifier"]
+    static = torch.zeros(1, data_cfg["max_len"], 3)
+    assert stop_frames(static, st["window"], st["threshold"], data_cfg["min_len"]).item() == data_cfg["min_len"] - 1
+    moving = torch.arange(data_cfg["max_len"], dtype=torch.float32).view(1, -1, 1).repeat(1, 1, 3)
+    assert stop_frames(moving, st["window"], st["threshold"], data_cfg["min_len"]).item() == data_cfg["max_len"] - 1
+    assert 1 <= data_cfg["train"]["batch_size"] <= data_cfg["train"]["samples_per_epoch"]
+    c = data_cfg["classifier"]
     assert 0 <= c["epochs_fix"] <= c["epochs"] and c["steps_per_epoch"] >= 1 and c["lr"] > 0 and c["batch_size"] >= 1
     # where the data comes from: the embedded generator, or files with a {split} under paths.data_dir
-    if ds["synthetic"] is None:
-        assert dataset in REAL and ds["file"].startswith(r["paths"]["data_dir"] + "/") and "{split}" in ds["file"]
-        assert ds["transition_file"] is None or "{split}" in ds["transition_file"]
-        assert str(ds["official_classifier"]).endswith("/" + dataset)
+    if data_cfg["synthetic"] is None:
+        assert dataset in REAL and data_cfg["file"].startswith(r["paths"]["data_dir"] + "/")
+        assert "{split}" in data_cfg["file"]
+        assert data_cfg["transition_file"] is None or "{split}" in data_cfg["transition_file"]
+        assert str(data_cfg["official_classifier"]).endswith("/" + dataset)
     else:
-        assert dataset not in REAL and ds["file"] is None and ds["transition_file"] is None
-        spec = synthetic_spec(ds)
-        assert isinstance(spec, SyntheticSpec) and spec.actions == tuple(acts) and spec.t_his == ds["t_his"]
+        assert dataset not in REAL and data_cfg["file"] is None and data_cfg["transition_file"] is None
+        spec = synthetic_spec(data_cfg)
+        assert isinstance(spec, SyntheticSpec) and spec.actions == tuple(acts) and spec.t_his == data_cfg["t_his"]
         assert (spec.transition_pairs > 0) == (spec.transitions_per_pair > 0)
         assert 1 <= spec.transition_frames[0] <= spec.transition_frames[1]
     if dataset in PAPER_DATASETS:
         lo, hi, n_act, t_his, transitions = PAPER_DATASETS[dataset]
-        assert (ds["min_len"], ds["max_len"], len(acts), ds["t_his"]) == (lo, hi, n_act, t_his)
-        assert (ds["transition_file"] is not None) == transitions
+        assert (data_cfg["min_len"], data_cfg["max_len"], len(acts), data_cfg["t_his"]) == (lo, hi, n_act, t_his)
+        assert (data_cfg["transition_file"] is not None) == transitions
 
 
 @pytest.mark.parametrize("dataset", sorted(MIRRORS))
@@ -366,20 +369,21 @@ def test_synthetic_stand_ins_keep_their_namesakes_protocol(dataset: str) -> None
 def test_dataset_backbone_instantiate(dataset: str, backbone: str) -> None:
     cfg = compose(f"dataset={dataset}", f"backbone={backbone}")
     resolved = plain(cfg)
-    ds = resolved["dataset"]
-    assert ds["n_features"] == (len(ds["feature_index"]) if ds["feature_index"] else ds["stored_dim"])
-    assert set(ds["weights"][backbone]) == {"rec", "smooth", "last", "kl"}
+    data_cfg = resolved["dataset"]
+    index = data_cfg["feature_index"]
+    assert data_cfg["n_features"] == (len(index) if index else data_cfg["stored_dim"])
+    assert set(data_cfg["weights"][backbone]) == {"rec", "smooth", "last", "kl"}
     model = instantiate(cfg.method.model)
     assert isinstance(model, Predictor)
     assert type(model.backbone) is get_object(cfg.backbone.net._target_)
-    assert model.weights == ds["weights"][backbone] and model.rec_reduction == ds["rec_reduction"]
+    assert model.weights == data_cfg["weights"][backbone] and model.rec_reduction == data_cfg["rec_reduction"]
     check_model(model, resolved)
     trainer = Trainer(**resolved["trainer"])
-    assert trainer.lr == ds["lr"][backbone]
-    if ds["synthetic"] is not None:
-        assert isinstance(synthetic_spec(ds), SyntheticSpec)
+    assert trainer.lr == data_cfg["lr"][backbone]
+    if data_cfg["synthetic"] is not None:
+        assert isinstance(synthetic_spec(data_cfg), SyntheticSpec)
     else:
-        assert "{split}" in ds["file"]
+        assert "{split}" in data_cfg["file"]
 
 
 @pytest.mark.parametrize("dataset", options("dataset"))
@@ -513,8 +517,8 @@ def test_paths_follow_the_environment(monkeypatch: pytest.MonkeyPatch, tmp_path:
     p = plain(compose("paths=default"))["paths"]
     for key, var in env.items():
         assert p[key] == str(tmp_path / var)
-    ds = plain(compose("paths=default", "dataset=grab"))["dataset"]
-    assert ds["file"] == str(tmp_path / "WAT_DATA_DIR" / "grab_100_501_wact_candi_{split}.npz")
+    data_cfg = plain(compose("paths=default", "dataset=grab"))["dataset"]
+    assert data_cfg["file"] == str(tmp_path / "WAT_DATA_DIR" / "grab_100_501_wact_candi_{split}.npz")
 
 
 # ------------------------------------------------------------------------------------------------- launchers

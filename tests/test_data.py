@@ -22,13 +22,13 @@ def _ds(path: Path, **kw) -> MotionDataset:
     return MotionDataset(**args)
 
 
-def _sampler(ds: MotionDataset, **kw) -> TrainingSampler:
+def _sampler(dataset: MotionDataset, **kw) -> TrainingSampler:
     args = dict(padding=3, weakly_sup=True, gt_transi=False, gt_transi_prob=0.3, pairs_per_history="one",
                 retry_other_actions=False, action_with_replacement=True, candidate_top_k=None, candidate_draws=10,
                 draw_with_replacement=True, length_check="sequence", step=0.5, step_quantile=0.9, max_t0=5,
                 window_fraction=0.1, window_min=3, random_start=False, max_len=20)
     args.update(kw)
-    return TrainingSampler(ds, **args)
+    return TrainingSampler(dataset, **args)
 
 
 # -- pure pieces ---------------------------------------------------------------------------------------
@@ -86,10 +86,10 @@ def test_build_candidates_ranks_by_nearest_opening_frame() -> None:
 
 # -- the sampler on hand-made sequences -----------------------------------------------------------------
 def test_pseudo_transition_row_t0_and_masks(tiny_official: dict) -> None:
-    ds = _ds(tiny_official["path"])
+    dataset = _ds(tiny_official["path"])
     # force action 'a' histories from a_0 with the only candidate b_1 (constant 0.35)
-    ds.candidates = {k: {"a": np.array([], dtype=np.int64), "b": np.array([1])} for k in ds.candidates}
-    s = _sampler(ds)
+    dataset.candidates = {k: {"a": np.array([], dtype=np.int64), "b": np.array([1])} for k in dataset.candidates}
+    s = _sampler(dataset)
     rng = np.random.default_rng(0)
     for _ in range(20):
         b = s.sample_arrays(1, rng)
@@ -119,42 +119,42 @@ def test_pseudo_transition_row_t0_and_masks(tiny_official: dict) -> None:
 
 
 def test_gt_row_is_the_true_continuation(tiny_official: dict) -> None:
-    ds = _ds(tiny_official["path"])
-    s = _sampler(ds, weakly_sup=False, padding=0)
+    dataset = _ds(tiny_official["path"])
+    s = _sampler(dataset, weakly_sup=False, padding=0)
     b = s.sample_arrays(8, np.random.default_rng(1))
     assert len(b["action"]) == 8 and (b["t0"] == 0).all() and (b["action"] == b["history_action"]).all()
     for i in range(8):
-        seq = next(x for x in ds.sequences[ds.actions[b["action"][i]]]
+        seq = next(x for x in dataset.sequences[dataset.actions[b["action"][i]]]
                    if np.allclose(x[:4], b["history"][i]) and len(x) - 5 == b["end_index"][i])
         np.testing.assert_allclose(b["future"][i][: len(seq) - 4], seq[4:])
         assert b["mask"][i].sum() == len(seq) - 4  # P = 0: only the real frames
 
 
 def test_length_check_rejects_long_candidates(tiny_official: dict) -> None:
-    ds = _ds(tiny_official["path"], max_len=17)
+    dataset = _ds(tiny_official["path"], max_len=17)
     # b_1 has 15 frames: 15 + T0 + t_his(4) > 17 always -> no pseudo row in 'sequence' mode
-    ds.candidates = {k: {"a": np.array([], dtype=np.int64), "b": np.array([1])} for k in ds.candidates}
-    s = _sampler(ds, max_len=17)
+    dataset.candidates = {k: {"a": np.array([], dtype=np.int64), "b": np.array([1])} for k in dataset.candidates}
+    s = _sampler(dataset, max_len=17)
     b = s.sample_arrays(10, np.random.default_rng(0))
     assert (b["t0"] == 0).all()
     # horizon mode: 15 + T0 <= 17 - 4 + 3 = 16 only when T0 = 1
-    s2 = _sampler(ds, max_len=17, length_check="horizon", step=100.0)
+    s2 = _sampler(dataset, max_len=17, length_check="horizon", step=100.0)
     b2 = s2.sample_arrays(10, np.random.default_rng(0))
     assert (b2["t0"] == 1).sum() == 10 - (b2["history_action"] == 1).sum() // 2 or (b2["t0"] == 1).any()
 
 
 def test_pairs_per_history_all_and_retry(tiny_official: dict) -> None:
-    ds = _ds(tiny_official["path"])
-    s = _sampler(ds, pairs_per_history="all", step=100.0)
+    dataset = _ds(tiny_official["path"])
+    s = _sampler(dataset, pairs_per_history="all", step=100.0)
     b = s.sample_arrays(5, np.random.default_rng(0))
     assert len(b["action"]) == 5 * 3  # GT + one per action, all fit
-    one = _sampler(ds, pairs_per_history="one", step=100.0)
+    one = _sampler(dataset, pairs_per_history="one", step=100.0)
     assert len(one.sample_arrays(5, np.random.default_rng(0))["action"]) == 10
 
 
 def test_sampler_determinism(tiny_official: dict) -> None:
-    ds = _ds(tiny_official["path"])
-    s = _sampler(ds, random_start=True)
+    dataset = _ds(tiny_official["path"])
+    s = _sampler(dataset, random_start=True)
     a = s.sample_arrays(6, np.random.default_rng(42))
     b = s.sample_arrays(6, np.random.default_rng(42))
     c = s.sample_arrays(6, np.random.default_rng(43))
@@ -168,9 +168,9 @@ def test_gt_transition_rows(tmp_path: Path, tiny_official: dict) -> None:
     tr = {"a-transition-b": [{"poses": poses, "frame_split": [0, 8, 12, 18], "act": ["a", "transition", "b"]}],
           "a-transition-zzz": [{"poses": poses, "frame_split": [0, 8, 12, 18], "act": ["a", "transition", "zzz"]}]}
     np.savez(tmp_path / "tr.npz", data=np.array(tr, dtype=object))
-    ds = _ds(tiny_official["path"], transition_path=str(tmp_path / "tr.npz"))
-    assert len(ds.transitions) == 1  # the one with an unconfigured action is skipped
-    s = _sampler(ds, weakly_sup=False, gt_transi=True, gt_transi_prob=1.0)
+    dataset = _ds(tiny_official["path"], transition_path=str(tmp_path / "tr.npz"))
+    assert len(dataset.transitions) == 1  # the one with an unconfigured action is skipped
+    s = _sampler(dataset, weakly_sup=False, gt_transi=True, gt_transi_prob=1.0)
     b = s.sample_arrays(1, np.random.default_rng(0))
     assert len(b["action"]) == 2
     np.testing.assert_array_equal(b["history"][1], poses[4:8])  # t_his frames before the transition
@@ -187,14 +187,14 @@ def test_round_trip_arrays_and_dicts_with_slicing(tmp_path: Path) -> None:
     data = {"walk": [{"poses": s} for s in seqs], "sit": [{"poses": s + 1} for s in seqs]}
     cand = build_candidates({a: [d["poses"] for d in v] for a, v in data.items()}, 5, 0.1, 10, 5)
     write_official(tmp_path / "b_train.npz", data, cand)
-    ds = _ds(tmp_path / "b_train.npz", variant="dicts", stored_dim=156, feature_index=list(BABEL_INDEX_USED),
+    dataset = _ds(tmp_path / "b_train.npz", variant="dicts", stored_dim=156, feature_index=list(BABEL_INDEX_USED),
              actions=["walk", "sit"], t_his=5, max_len=40)
-    assert ds.n_features == 60 and len(ds) == 6
-    np.testing.assert_array_equal(ds.sequences["walk"][1], seqs[1][:, list(range(30)) + list(range(36, 66))])
-    np.testing.assert_array_equal(ds.raw["sit"][2], seqs[2] + 1)
+    assert dataset.n_features == 60 and len(dataset) == 6
+    np.testing.assert_array_equal(dataset.sequences["walk"][1], seqs[1][:, list(range(30)) + list(range(36, 66))])
+    np.testing.assert_array_equal(dataset.raw["sit"][2], seqs[2] + 1)
     for k in cand:
         for a in cand[k]:
-            np.testing.assert_array_equal(ds.candidates[k][a], cand[k][a])
+            np.testing.assert_array_equal(dataset.candidates[k][a], cand[k][a])
     # arrays variant (HumanAct12-style 72 -> 66)
     data2 = {"walk": [s[:, :72] for s in seqs]}
     write_official(tmp_path / "h_train.npz", data2, build_candidates(data2, 5, 0.1, 10, None))
@@ -264,10 +264,10 @@ def test_loader_errors(tmp_path: Path, case: str, message: str) -> None:
 
 def test_real_dataset_config_missing_file_is_clear(tmp_path: Path) -> None:
     cfg = compose_cfg(["dataset=grab", f"paths.data_dir={tmp_path}"])
-    ds = resolved(cfg, "dataset")
+    data_cfg = resolved(cfg, "dataset")
     msg = r"grab_100_501_wact_candi_train.npz .*github.com/wei-mao-2019/WAT.*dataset.file"
     with pytest.raises(DataError, match=msg):
-        load_split(ds, str(tmp_path), "train", with_transitions=False)
+        load_split(data_cfg, str(tmp_path), "train", with_transitions=False)
     assert not any(tmp_path.iterdir())  # nothing written
 
 
@@ -275,34 +275,34 @@ def test_real_dataset_config_missing_file_is_clear(tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def synthetic_splits(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     d = tmp_path_factory.mktemp("data")
-    ds = resolved(compose_cfg([f"paths.data_dir={d}"]), "dataset")
-    return ds, load_split(ds, str(d), "train", True), load_split(ds, str(d), "test", True), d
+    data_cfg = resolved(compose_cfg([f"paths.data_dir={d}"]), "dataset")
+    return data_cfg, load_split(data_cfg, str(d), "train", True), load_split(data_cfg, str(d), "test", True), d
 
 
 def test_synthetic_generation_is_deterministic_and_cached(synthetic_splits: tuple, tmp_path: Path) -> None:
-    ds, train, test, d = synthetic_splits
-    again = load_split(ds, str(tmp_path), "train", True)  # regenerated from scratch elsewhere
-    for a in ds["actions"]:
+    data_cfg, train, test, d = synthetic_splits
+    again = load_split(data_cfg, str(tmp_path), "train", True)  # regenerated from scratch elsewhere
+    for a in data_cfg["actions"]:
         for x, y in zip(train.raw[a], again.raw[a], strict=True):
             np.testing.assert_array_equal(x, y)
         for k in train.candidates:
             np.testing.assert_array_equal(train.candidates[k][a], again.candidates[k][a])
     folders = list((Path(d) / "synthetic").iterdir())
     assert len(folders) == 1 and (folders[0] / "spec.json").exists()
-    assert split_paths(ds, str(d))["train"][0].parent == folders[0]  # cache hit: same folder, no regeneration
-    other = dict(ds, synthetic={**ds["synthetic"], "seed": 1})
+    assert split_paths(data_cfg, str(d))["train"][0].parent == folders[0]  # cache hit: same folder, no regeneration
+    other = dict(data_cfg, synthetic={**data_cfg["synthetic"], "seed": 1})
     assert split_paths(other, str(d))["train"][0].parent != folders[0]
 
 
 def test_synthetic_statistics(synthetic_splits: tuple) -> None:
-    ds, train, test, _ = synthetic_splits
-    n_act = len(ds["actions"])
-    g = ds["synthetic"]
+    data_cfg, train, test, _ = synthetic_splits
+    n_act = len(data_cfg["actions"])
+    g = data_cfg["synthetic"]
     n_train_subj = g["n_subjects"] - g["test_subjects"]
     assert len(train) == n_act * n_train_subj * g["reps"] and len(test) == n_act * g["test_subjects"] * g["reps"]
-    for a in ds["actions"]:
+    for a in data_cfg["actions"]:
         lens = np.array([len(s) for s in train.sequences[a] + test.sequences[a]])
-        assert lens.min() >= ds["min_len"] and lens.max() <= ds["max_len"]
+        assert lens.min() >= data_cfg["min_len"] and lens.max() <= data_cfg["max_len"]
         assert lens.max() / lens.min() >= 1.8  # lengths vary within an action
         for s in train.sequences[a]:
             assert s.shape[1] == 72 and np.isfinite(s).all()
@@ -320,15 +320,15 @@ def test_synthetic_statistics(synthetic_splits: tuple) -> None:
 def test_synthetic_properties_for_the_paper(synthetic_splits: tuple) -> None:
     from wat.data.summary import history_centroid_accuracy
 
-    ds, train, test, _ = synthetic_splits
+    data_cfg, train, test, _ = synthetic_splits
     acc = history_centroid_accuracy(train, test)
-    assert 100 / len(ds["actions"]) + 20 < acc < 100  # histories informative, not perfectly separable
-    ends = {a: np.mean([s[-1] for s in train.sequences[a]], 0) for a in ds["actions"]}
-    starts = {a: np.mean([s[0] for s in train.sequences[a]], 0) for a in ds["actions"]}
+    assert 100 / len(data_cfg["actions"]) + 20 < acc < 100  # histories informative, not perfectly separable
+    ends = {a: np.mean([s[-1] for s in train.sequences[a]], 0) for a in data_cfg["actions"]}
+    starts = {a: np.mean([s[0] for s in train.sequences[a]], 0) for a in data_cfg["actions"]}
     # not every action ends where it starts (e.g. stand_up starts seated)
-    assert max(np.linalg.norm(ends[a] - starts[a]) for a in ds["actions"]) > 1.0
-    s = ds["sampler"]
-    sampler = make_sampler(train, ds)
+    assert max(np.linalg.norm(ends[a] - starts[a]) for a in data_cfg["actions"]) > 1.0
+    s = data_cfg["sampler"]
+    sampler = make_sampler(train, data_cfg)
     assert sampler.step == pytest.approx(estimate_step(train.raw, s["step_quantile"]))
     b = sampler.sample_arrays(32, np.random.default_rng(0))
     assert (b["t0"][b["t0"] > 0] > 1).mean() > 0.5  # transitions are non-trivial: most need several frames
@@ -340,7 +340,7 @@ def test_build_candidates_cli_round_trip(tmp_path: Path) -> None:
     data = {"a": [ramp(12, 4, 0, 0.1), ramp(12, 4, 0.5, 0.1)], "b": [ramp(12, 4, 1, 0.1)]}
     np.savez(tmp_path / "in.npz", data=np.array(data, dtype=object))
     assert main([str(tmp_path / "in.npz"), str(tmp_path / "out.npz"), "--t-his", "4", "--window-min", "3"]) == 0
-    ds = _ds(tmp_path / "out.npz")
-    np.testing.assert_array_equal(ds.candidates["a_0"]["a"], [1])
+    dataset = _ds(tmp_path / "out.npz")
+    np.testing.assert_array_equal(dataset.candidates["a_0"]["a"], [1])
     assert main([str(tmp_path / "nope.npz"), str(tmp_path / "x.npz"), "--t-his", "4"]) == 1
     assert not (tmp_path / "x.npz").exists()

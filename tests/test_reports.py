@@ -67,21 +67,21 @@ def write_store(tmp: Path, with_samples: bool = True) -> str:
     client.set_terminated(client.create_run(exp, tags={"kind": "multirun"}).info.run_id)
     client.create_experiment("empty")
     rng = np.random.default_rng(0)
-    for gi, (ds, method, backbone, ablation, seeds) in enumerate(GROUPS):
+    for gi, (dataset, method, backbone, ablation, seeds) in enumerate(GROUPS):
         for seed in seeds:
-            tags = {"dataset": ds, "method": method, "backbone": backbone, "ablation": ablation, "seed": str(seed),
-                    "overrides": f"dataset={ds} method={method} seed={seed} {OVERRIDES}"}
+            tags = {"dataset": dataset, "method": method, "backbone": backbone, "ablation": ablation, "seed": str(seed),
+                    "overrides": f"dataset={dataset} method={method} seed={seed} {OVERRIDES}"}
             rid = client.create_run(exp, tags=tags).info.run_id
             ms = []
             for m in METRICS:
                 per = [value(m, gi, seed, e) for e in EVAL_SEEDS]
                 ms += [Metric(m, float(np.mean(per)), 0, 0)] + [Metric(f"{m}_seed{e}", v, 0, 0)
                                                                for e, v in zip(EVAL_SEEDS, per, strict=True)]
-            data = {"data_len_min": 40, "data_len_max": 120 if ds == "synthetic" else 250, "data_train": 144,
-                    "data_test": 48, "data_transitions": 24 if ds == "synthetic" else 0, "data_actions": 6}
+            data = {"data_len_min": 40, "data_len_max": 120 if dataset == "synthetic" else 250, "data_train": 144,
+                    "data_test": 48, "data_transitions": 24 if dataset == "synthetic" else 0, "data_actions": 6}
             ms += [Metric(k, float(v), 0, 0) for k, v in data.items()]
             client.log_batch(rid, metrics=ms)
-            if with_samples and ds == "synthetic" and seed == 0:
+            if with_samples and dataset == "synthetic" and seed == 0:
                 folder = tmp / f"art-{rid}"
                 folder.mkdir()
                 np.savez_compressed(folder / "eval_samples.npz", **_samples(rng))
@@ -229,7 +229,7 @@ TABLES_YAML = Path(__file__).resolve().parents[1] / "reports" / "tables.yaml"
 def expected_cells(name: str) -> list[tuple[dict[str, str], tuple[str, str, str, str, str]]]:
     """Every cell of Table 2 / 5: its labels (tidy-frame columns) and (dataset, method, backbone, ablation, metric)."""
     cells = []
-    for dl, ds in DATASET_LABELS.items():
+    for dl, dataset in DATASET_LABELS.items():
         if name == "table2":  # rows dataset x method, ablation 'both'
             rows = [({"Method": ml}, (m, b, "both")) for ml, (m, b) in METHOD_LABELS.items()]
         else:  # table5: rows dataset x backbone x ablation, method WAT
@@ -237,18 +237,18 @@ def expected_cells(name: str) -> list[tuple[dict[str, str], tuple[str, str, str,
                     for bl, b in BACKBONE_LABELS.items() for al, a in ABLATION5_LABELS.items()]
         for labels, group in rows:
             for col, metric in METRIC_LABELS.items():
-                cells.append(({"Dataset": dl, **labels, "col_metrics": col}, (ds, *group, metric)))
+                cells.append(({"Dataset": dl, **labels, "col_metrics": col}, (dataset, *group, metric)))
     return cells
 
 
-def expected_stat(ds: str, method: str, backbone: str, ablation: str, metric: str, over: str
+def expected_stat(dataset: str, method: str, backbone: str, ablation: str, metric: str, over: str
                   ) -> tuple[float, float, int] | None:
     """Mean, std (ddof 0) and count of a cell from the fixture formula; None for a group without runs.
 
     eval: per evaluation seed the mean over the training seeds, then mean ± std over the evaluation seeds;
     train: per training seed the mean over the evaluation seeds, then over the training seeds; both: pooled.
     """
-    found = [(gi, g[4]) for gi, g in enumerate(GROUPS) if g[:4] == (ds, method, backbone, ablation)]
+    found = [(gi, g[4]) for gi, g in enumerate(GROUPS) if g[:4] == (dataset, method, backbone, ablation)]
     if not found:
         return None
     ((gi, seeds),) = found
@@ -281,8 +281,8 @@ def test_table2_and_table5_cells_follow_the_fixture_formula(store: tuple[str, pd
     csv = pd.read_csv(out / f"{name}.csv", keep_default_na=False, na_values=[""])
     cells = expected_cells(name)
     assert len(frame) == len(csv) == len(cells)
-    for labels, (ds, method, backbone, ablation, metric) in cells:
-        want = expected_stat(ds, method, backbone, ablation, metric, over)
+    for labels, (dataset, method, backbone, ablation, metric) in cells:
+        want = expected_stat(dataset, method, backbone, ablation, metric, over)
         for where, df in (("frame", frame), ("csv", csv)):
             sel = pd.Series(True, index=df.index)
             for col, lab in labels.items():
@@ -290,7 +290,7 @@ def test_table2_and_table5_cells_follow_the_fixture_formula(store: tuple[str, pd
             assert sel.sum() == 1, (where, labels)
             row = df[sel].iloc[0]
             assert (row["dataset"], row["method"], row["backbone"], row["ablation"], row["metric"]) == (
-                ds, method, backbone, ablation, metric), (where, labels)
+                dataset, method, backbone, ablation, metric), (where, labels)
             if want is None:
                 assert row["n"] == 0 and row["text"] == "—" and pd.isna(row["mean"]), (where, labels)
                 continue
