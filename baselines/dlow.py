@@ -188,9 +188,9 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
     Raises:
         ValueError: if the run is tagged with another method than ``dlow_vae``, or has no ``last.pt``.
     """
-    from mlflow.tracking import MlflowClient  # heavy import, only when stage 1 is actually loaded
+    from wat.tracking import mlflow_client  # imports MLflow, only when stage 1 is actually loaded
 
-    client = MlflowClient(tracking_uri)
+    client = mlflow_client(tracking_uri)
     run = client.get_run(run_id)
     method = run.data.tags.get("method")
     if method is not None and method != "dlow_vae":

@@ -85,9 +85,9 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
 
 
 def _finished_run_id(uri: str, experiment: str, chash: str) -> str | None:
-    from mlflow.tracking import MlflowClient
+    from wat.tracking import mlflow_client
 
-    client = MlflowClient(uri)
+    client = mlflow_client(uri)
     exp = client.get_experiment_by_name(experiment)
     if exp is None:
         return None
@@ -98,17 +98,16 @@ def _finished_run_id(uri: str, experiment: str, chash: str) -> str | None:
 
 def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[str, str]:
     """Run every job in order under one MLflow parent run; returns ``(tracking URI, parent run id)``."""
-    from mlflow.tracking import MlflowClient
     from omegaconf import OmegaConf
 
     from wat.config import compose_config
     from wat.run import prepare, run
-    from wat.tracking import experiment_id, tracking_uri
+    from wat.tracking import experiment_id, mlflow_client, tracking_uri
 
     probe = compose_config([*base, f"tracking.experiment={experiment}"])
     uri = tracking_uri(OmegaConf.to_container(probe.tracking, resolve=True),
                        str(Path(str(probe.paths.output_dir)).expanduser().resolve()))
-    client = MlflowClient(uri)
+    client = mlflow_client(uri)
     parent = client.create_run(experiment_id(client, experiment), run_name=f"reproduce {experiment}",
                                tags={"kind": "reproduce", "overrides": " ".join(base)[:5000]}).info.run_id
     t0, trained = time.time(), []

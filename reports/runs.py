@@ -94,6 +94,6 @@ def one_per_seed(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
 
 def download_artifact(uri: str, run_id: str, path: str, dst: str) -> str:
     """Local copy of one artifact of a run (a path under ``dst``)."""
-    from mlflow.tracking import MlflowClient
+    from wat.tracking import mlflow_client
 
-    return MlflowClient(uri).download_artifacts(run_id, path, dst)
+    return mlflow_client(uri).download_artifacts(run_id, path, dst)

@@ -115,9 +115,9 @@ def sweep(opts: argparse.Namespace) -> int:
 
     from sweeps import study as st
     from sweeps.export import plots, ranked_best, summary_md, write_overlays
-    from sweeps.mlflow_runs import client_for, close_parent, open_parent, record_trial
+    from sweeps.mlflow_runs import close_parent, open_parent, record_trial
     from wat.config import config_hash
-    from wat.tracking import experiment_id, tracking_uri
+    from wat.tracking import experiment_id, mlflow_client, tracking_uri
 
     spec: Spec = load_spec(opts.study)
     if opts.seed is not None:
@@ -152,7 +152,7 @@ def sweep(opts: argparse.Namespace) -> int:
     client = parent = exp_id = uri = None
     if tr["enabled"]:
         uri = tracking_uri(tr, out_root)
-        client = client_for(uri)
+        client = mlflow_client(uri)
         exp_id = experiment_id(client, tr["experiment"])  # the store's schema exists before any worker starts
         parent = open_parent(client, exp_id, study=name, storage=shown_url, spec_text=Path(spec.source).read_text(),
                              params={"spec": spec.source, "overrides": " ".join(base),

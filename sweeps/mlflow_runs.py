@@ -19,13 +19,6 @@ from typing import Any
 STATUS = {"COMPLETE": "FINISHED", "PRUNED": "KILLED", "FAIL": "FAILED"}
 
 
-def client_for(uri: str) -> Any:
-    """An ``MlflowClient`` on ``uri`` (MLflow is imported here, lazily: about 1.5 s)."""
-    from mlflow.tracking import MlflowClient
-
-    return MlflowClient(uri)
-
-
 def _quote(v: str) -> str:
     return "'" + str(v).replace("'", "\\'") + "'"
 

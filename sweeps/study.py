@@ -37,9 +37,10 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, Trial, TrialState
 
 from sweeps.compose import compose, trial_overrides
-from sweeps.mlflow_runs import client_for, record_trial
+from sweeps.mlflow_runs import record_trial
 from sweeps.optuna_sampler import make_optuna_sampler
 from sweeps.spec import Spec, SweepError, make_pruner
+from wat.tracking import mlflow_client
 
 log = logging.getLogger("sweeps")
 
@@ -370,7 +371,7 @@ def work(ctx: Context) -> int:
     study = optuna.load_study(study_name=ctx.study, storage=storage,
                               sampler=make_optuna_sampler(ctx.spec.sampler, space),
                               pruner=make_pruner(ctx.spec.pruner, ctx.spec.multi_objective))
-    client = client_for(ctx.mlflow_uri) if ctx.mlflow_uri else None
+    client = mlflow_client(ctx.mlflow_uri) if ctx.mlflow_uri else None
     done = 0
     while (trial := claim(study, storage)) is not None:
         run_trial(ctx, study, trial, client)

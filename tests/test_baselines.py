@@ -300,7 +300,7 @@ def test_dlow_loads_stage1_from_mlflow(tmp_path: Path) -> None:
 
     uri = "sqlite:///" + str(tmp_path / "mlflow.db")
     client = MlflowClient(uri)
-    exp = client.create_experiment("wat")
+    exp = client.create_experiment("wat", artifact_location=(tmp_path / "mlartifacts").as_uri())
     cfg = compose_cfg(["method=dlow", *TINY_RNN, "method.model.k=2", f"tracking.uri={uri}"])
     torch.manual_seed(3)
     stage1 = instantiate(cfg.method.stage1.model).state_dict()

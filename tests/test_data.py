@@ -287,7 +287,7 @@ def test_synthetic_generation_is_deterministic_and_cached(synthetic_splits: tupl
             np.testing.assert_array_equal(x, y)
         for k in train.candidates:
             np.testing.assert_array_equal(train.candidates[k][a], again.candidates[k][a])
-    folders = list((Path(d) / "synthetic").iterdir())
+    folders = [f for f in (Path(d) / "synthetic").iterdir() if f.is_dir()]  # the lock file aside
     assert len(folders) == 1 and (folders[0] / "spec.json").exists()
     assert split_paths(data_cfg, str(d))["train"][0].parent == folders[0]  # cache hit: same folder, no regeneration
     other = dict(data_cfg, synthetic={**data_cfg["synthetic"], "seed": 1})

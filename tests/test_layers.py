@@ -14,7 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "wat"
 
 LAYERS = [
-    {"wat.types", "wat.files", "wat.rng", "wat.losses", "wat.metrics", "wat.tracking"},  # leaves
+    {"wat.types", "wat.files", "wat.rng"},  # leaves
+    {"wat.losses", "wat.metrics", "wat.tracking"},
     {"wat.config", "wat.data"},
     {"wat.models"},
     {"wat.train"},

@@ -63,9 +63,9 @@ def write_store(tmp: Path, with_samples: bool = True) -> str:
 
     uri = "sqlite:///" + str(tmp / "mlflow.db")
     client = MlflowClient(uri)
-    exp = client.create_experiment("fixture")
+    exp = client.create_experiment("fixture", artifact_location=(tmp / "mlartifacts").as_uri())
     client.set_terminated(client.create_run(exp, tags={"kind": "multirun"}).info.run_id)
-    client.create_experiment("empty")
+    client.create_experiment("empty", artifact_location=(tmp / "mlartifacts").as_uri())
     rng = np.random.default_rng(0)
     for gi, (dataset, method, backbone, ablation, seeds) in enumerate(GROUPS):
         for seed in seeds:

@@ -194,3 +194,14 @@ def test_dlow_second_stage_loads_the_first_by_run_id(tmp_path: Path) -> None:
     runs = _runs(tmp_path)
     assert set(runs["tags.method"]) == {"dlow_vae", "dlow"} and (runs["status"] == "FINISHED").all()
     assert runs[runs["tags.method"] == "dlow"]["params.method.model.stage1_run_id"].iloc[0] == run_id
+
+
+def test_artifacts_live_with_the_store_not_in_the_working_directory(tmp_path: Path,
+                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    run(_cfg(tmp_path, []))
+    assert not any(cwd.iterdir())  # no mlruns/ (or anything else) where the command ran
+    arts = list((tmp_path / "out" / "mlartifacts").rglob("last.pt"))
+    assert len(arts) == 1  # the checkpoint artifact beside the sqlite store

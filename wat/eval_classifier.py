@@ -31,7 +31,7 @@ from torch.nn import functional as F
 from tqdm import tqdm
 
 from wat.data.dataset import DataError, MotionDataset
-from wat.files import atomic_write
+from wat.files import atomic_write, exclusive
 from wat.metrics import accuracy, feature_statistics
 from wat.models.classifier import ActionClassifier, classify, load_gt_statistics
 from wat.rng import derive_seed, torch_global_seed
@@ -190,28 +190,30 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
                                  nh_rnn=int(settings["nh_rnn"]), nh_mlp=list(settings["nh_mlp"]),
                                  use_bn=bool(settings["use_bn"]), dropout=float(settings["dropout"]))
     feats: dict[str, Tensor] = {}
-    if ck.exists():
-        state = torch.load(ck, map_location="cpu", weights_only=False)
-        model.load_state_dict(state["model"])
-        model.eval()
-        info = state["info"]
-        log.info("classifier %s (cached; its test accuracy %.1f %%)", ck, info["test_accuracy"])
-    else:
-        folder.mkdir(parents=True, exist_ok=True)
-        log.info("training the evaluation classifier for %s (cached afterwards in %s)", data_cfg["name"], folder)
-        losses = train_classifier(model, gt_batches(train, max_len, int(settings["batch_size"])),
-                                  epochs=int(settings["epochs"]), epochs_fix=int(settings["epochs_fix"]),
-                                  steps_per_epoch=int(settings["steps_per_epoch"]), lr=float(settings["lr"]),
-                                  seed=int(settings["seed"]), progress=False)
-        acc = {}
-        for split, d in (("train", train), ("test", test)):
-            feats[split], acc[split] = _gt_features(model, d, max_len)
-        info = {"dataset": data_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
-                "train_accuracy": acc["train"], "test_accuracy": acc["test"]}
-        atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info, "settings": dict(settings)}))
-        atomic_write(folder / "info.json", lambda f: f.write_text(json.dumps(info, indent=1)))
-        log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
-                 info["test_accuracy"])
+    with exclusive(folder.parent / f".{folder.name}.lock"):  # parallel jobs train it once; the others wait
+        if ck.exists():
+            state = torch.load(ck, map_location="cpu", weights_only=False)
+            model.load_state_dict(state["model"])
+            model.eval()
+            info = state["info"]
+            log.info("classifier %s (cached; its test accuracy %.1f %%)", ck, info["test_accuracy"])
+        else:
+            folder.mkdir(parents=True, exist_ok=True)
+            log.info("training the evaluation classifier for %s (cached afterwards in %s)", data_cfg["name"], folder)
+            losses = train_classifier(model, gt_batches(train, max_len, int(settings["batch_size"])),
+                                      epochs=int(settings["epochs"]), epochs_fix=int(settings["epochs_fix"]),
+                                      steps_per_epoch=int(settings["steps_per_epoch"]), lr=float(settings["lr"]),
+                                      seed=int(settings["seed"]), progress=False)
+            acc = {}
+            for split, d in (("train", train), ("test", test)):
+                feats[split], acc[split] = _gt_features(model, d, max_len)
+            info = {"dataset": data_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
+                    "train_accuracy": acc["train"], "test_accuracy": acc["test"]}
+            atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info,
+                                                  "settings": dict(settings)}))
+            atomic_write(folder / "info.json", lambda f: f.write_text(json.dumps(info, indent=1)))
+            log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
+                     info["test_accuracy"])
     gt = {}
     for split, d in (("train", train), ("test", test)):
         f = feats[split] if split in feats else _gt_features(model, d, max_len)[0]

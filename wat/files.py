@@ -1,10 +1,18 @@
-"""Writing files whole or not at all: a reader (or a resumed run) never sees a half-written file."""
+"""Files shared by runs: written whole or not at all, and created once when several processes want them.
+
+A reader (or a resumed run) never sees a half-written file (:func:`atomic_write`); work that creates a
+shared file (the embedded dataset, a cached classifier, the MLflow schema) runs under an inter-process
+lock (:func:`exclusive`), so parallel jobs on one machine do it once and the others wait and reuse it.
+"""
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+
+from filelock import FileLock
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
@@ -29,3 +37,20 @@ def atomic_write(path: str | Path, write: Callable[[Path], object]) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return path
+
+
+@contextmanager
+def exclusive(lock_path: str | Path) -> Iterator[None]:
+    """Hold an inter-process lock on ``lock_path`` (created with its folder if missing) for the block.
+
+    A process that finds the lock taken waits until it is released. The lock is an OS file lock
+    (``filelock``): it is released when its holder exits, even by a crash, so a killed job never
+    blocks the others.
+
+    Args:
+        lock_path: the lock file (e.g. ``<folder>/.lock``); keep it beside what it protects.
+    """
+    lock_path = Path(lock_path)
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(lock_path)):
+        yield

@@ -22,6 +22,8 @@ from typing import Any, Protocol
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
+from wat.files import exclusive
+
 PARENT_ENV = "WAT_MLFLOW_PARENT_RUN_ID"
 
 
@@ -53,14 +55,44 @@ def tracking_uri(tracking: Mapping[str, Any], output_dir: str) -> str:
     return "sqlite:///" + str(Path(output_dir).expanduser().resolve() / "mlflow.db")
 
 
+def mlflow_client(uri: str) -> Any:
+    """An ``MlflowClient`` on ``uri`` (MLflow is imported here, lazily: about 1.5 s).
+
+    Opening a new sqlite store creates (and migrates) its schema, which two processes must not do at
+    once: for ``sqlite:///`` URIs the client is opened under a lock beside the database
+    (``<db>.lock``), so parallel jobs on one machine create the schema once and the others reuse it.
+    """
+    from mlflow.tracking import MlflowClient
+
+    if uri.startswith("sqlite:///"):
+        with exclusive(uri[len("sqlite:///"):] + ".lock"):
+            return MlflowClient(uri)
+    return MlflowClient(uri)
+
+
+def artifact_location(uri: str) -> str | None:
+    """Where a new experiment of the store ``uri`` keeps its artifacts.
+
+    A sqlite store keeps them beside its database, in ``<db folder>/mlartifacts`` (MLflow's default
+    would be ``./mlruns`` under whatever directory the command runs from); a tracking server decides
+    itself (None).
+    """
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").as_uri()
+    return None
+
+
 def experiment_id(client: Any, name: str) -> str:
-    """Id of the experiment ``name`` in the client's store, created if missing (no global MLflow state)."""
+    """Id of the experiment ``name`` in the client's store, created if missing (no global MLflow state).
+
+    A new experiment of a sqlite store keeps its artifacts beside the database (:func:`artifact_location`).
+    """
     exp = client.get_experiment_by_name(name)
     if exp is not None:
         return exp.experiment_id
     try:
-        return client.create_experiment(name)
-    except Exception:  # created concurrently by another worker
+        return client.create_experiment(name, artifact_location=artifact_location(str(client.tracking_uri)))
+    except Exception:  # created concurrently by another process
         return client.get_experiment_by_name(name).experiment_id
 
 
@@ -124,9 +156,7 @@ class MLflowTracker:
         self._client: Any = None
 
     def __enter__(self) -> MLflowTracker:
-        from mlflow.tracking import MlflowClient
-
-        self._client = MlflowClient(self.uri)
+        self._client = mlflow_client(self.uri)
         exp_id = experiment_id(self._client, self.experiment)
         tags = dict(self.tags)
         if self.parent_run_id:
@@ -181,10 +211,8 @@ class MultirunParentCallback(Callback):
         tracking = OmegaConf.to_container(config.tracking, resolve=True)
         if not tracking.get("enabled"):
             return
-        from mlflow.tracking import MlflowClient
-
         uri = tracking_uri(tracking, str(config.paths.output_dir))
-        self._client = MlflowClient(uri)
+        self._client = mlflow_client(uri)
         exp_id = experiment_id(self._client, tracking["experiment"])  # creates the schema once, before workers
         overrides = " ".join(config.hydra.overrides.task) if "hydra" in config else ""
         run = self._client.create_run(exp_id, run_name=f"multirun {time.strftime('%Y-%m-%d %H:%M:%S')}",

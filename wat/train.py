@@ -177,6 +177,8 @@ class Trainer:
         """
         if self.threads:
             torch.set_num_threads(self.threads)
+        # under the joblib launcher each job's workers start with OMP_NUM_THREADS = cores // n_jobs
+        log.info("training on %d torch threads", torch.get_num_threads())
         model.to(dtype=self.dtype)
         opt, sched = adam_with_schedule(model.parameters(), lr=self.lr, epochs=self.epochs, epochs_fix=self.epochs_fix)
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -35,6 +35,7 @@ import numpy as np
 from wat.data.actions import ACTIONS, POSTURES, ROOT, Action, Y
 from wat.data.candidates import build_candidates
 from wat.data.skeleton import JOINT_LIMITS
+from wat.files import exclusive
 
 log = logging.getLogger(__name__)
 
@@ -352,7 +353,14 @@ def ensure_synthetic(spec: SyntheticSpec, data_dir: str | os.PathLike[str]) -> P
     final = root / f"{spec.name}-{spec.digest()}"
     if (final / "spec.json").exists():
         return final
-    root.mkdir(parents=True, exist_ok=True)
+    with exclusive(root / f".{final.name}.lock"):  # parallel jobs generate it once; the others wait
+        if not (final / "spec.json").exists():
+            _generate_into(spec, root, final)
+    return final
+
+
+def _generate_into(spec: SyntheticSpec, root: Path, final: Path) -> None:
+    """Generate ``spec`` into a temporary folder of ``root`` and rename it to ``final``."""
     tmp = Path(tempfile.mkdtemp(prefix=f".{spec.name}-", dir=root))
     try:
         stats = generate(spec, tmp)
@@ -366,4 +374,3 @@ def ensure_synthetic(spec: SyntheticSpec, data_dir: str | os.PathLike[str]) -> P
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return final
