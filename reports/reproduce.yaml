@@ -4,20 +4,22 @@ tables: [table1, table2, table3, table4, table5, table6]
 experiment: "reproduce-{scale}"   # MLflow experiment of the scale's runs (kept apart from ad-hoc runs)
 requires:                         # runs that need another run first: its method, and the override naming its run id
   dlow: {method: dlow_vae, run_id_override: method.model.stage1_run_id}
+# Every scale trains on the whole training split (dataset.val=null), as the paper's tables do: nothing
+# is selected here, so no validation split is held out.
 scales:
   smoke:
     description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol"
     datasets: [synthetic]
     seeds: [0]
-    overrides: [trainer=debug, eval=quick, dataset.classifier.epochs=1, dataset.classifier.epochs_fix=0,
-                dataset.classifier.steps_per_epoch=2]
+    overrides: [dataset.val=null, trainer=debug, eval=quick, dataset.classifier.epochs=1,
+                dataset.classifier.epochs_fix=0, dataset.classifier.steps_per_epoch=2]
   default:
     description: "the default preset with the default trainer (30 epochs) and protocol (README tables)"
     datasets: [synthetic]
     seeds: [0]
-    overrides: []
+    overrides: [dataset.val=null]
   paper:
     description: "the GRAB-, NTU- and BABEL-like presets, 3 training seeds (many hours on 2 cores)"
     datasets: [synthetic_grab, synthetic_ntu, synthetic_babel]
     seeds: [0, 1, 2]
-    overrides: []
+    overrides: [dataset.val=null]

@@ -1,8 +1,10 @@
 # λ_rec and λ_smooth of WAT's loss (paper eq. 6) on log scales: maximise the action accuracy (Acc) of
 # the predicted futures. `python -m sweeps study=lambdas [--n-trials N] [--workers W] [overrides...]`;
 # the format of this file is described in docs/sweeps.md.
-description: "WAT loss weights λ_rec, λ_smooth (log scales); maximise Acc; median pruning on the validation reconstruction loss"
-overrides: [dataset=synthetic, method=wat, backbone=rnn]   # every trial; command-line overrides come after these
+description: "WAT loss weights λ_rec, λ_smooth (log scales); maximise validation Acc; median pruning on the validation reconstruction loss"
+# every trial; command-line overrides come after these. eval.validation: the objectives are measured on the
+# validation split (carved from the training subjects); trials never select on the test split
+overrides: [dataset=synthetic, method=wat, backbone=rnn, eval.validation=true]
 space:
   lambda_rec:
     path: dataset.weights.${backbone.name}.rec      # ${...} is resolved against each trial's config
@@ -17,7 +19,7 @@ space:
     high: 1000.0
     log: true
 objectives:
-  - {metric: acc, direction: maximize}               # any key of wat.run.run's metrics (acc, fid_te, div, ade, ...)
+  - {metric: val_acc, direction: maximize}           # any key of wat.run.run's metrics (val_acc, val_fid_te, ...)
 # reported every trainer.val_every epochs for the pruner; the unweighted reconstruction term (val_loss is
 # weighted by the very λ searched here, so it does not compare across trials)
 intermediate: {metric: val_rec, direction: minimize}

@@ -1,9 +1,10 @@
-# λ_rec and λ_smooth of WAT's loss as a two-objective (Pareto) study: maximise Acc, minimise FID_te.
+# λ_rec and λ_smooth of WAT's loss as a two-objective (Pareto) study on the validation split:
+# maximise Acc, minimise FID to the validation motions (val_fid_te).
 # Optuna cannot prune multi-objective studies, so no intermediate value is reported (pruner: none).
 # The overlay `+sweep=lambdas_pareto` is the compromise Pareto trial (docs/sweeps.md), every Pareto trial
 # is also written as `+sweep=lambdas_pareto_<k>`.
-description: "WAT loss weights λ_rec, λ_smooth (log scales); Pareto front of Acc (max) and FID_te (min)"
-overrides: [dataset=synthetic, method=wat, backbone=rnn]
+description: "WAT loss weights λ_rec, λ_smooth (log scales); Pareto front of validation Acc (max) and FID (min)"
+overrides: [dataset=synthetic, method=wat, backbone=rnn, eval.validation=true]
 space:
   lambda_rec:
     path: dataset.weights.${backbone.name}.rec
@@ -18,8 +19,8 @@ space:
     high: 1000.0
     log: true
 objectives:
-  - {metric: acc, direction: maximize}
-  - {metric: fid_te, direction: minimize}
+  - {metric: val_acc, direction: maximize}
+  - {metric: val_fid_te, direction: minimize}
 intermediate: null
 enqueue: [baseline]
 n_trials: 16

@@ -291,7 +291,7 @@ def test_pareto_study_exports_every_pareto_trial(study_env: dict) -> None:
     assert len(pareto) == len(study.best_trials) >= 1
     assert (Path(CONF_DIR) / "sweep" / f"{env['name']}.yaml").is_file()
     folder = env["out"] / "sweeps" / env["name"]
-    assert (folder / "pareto.png").is_file() and (folder / "history_acc.png").is_file()
+    assert (folder / "pareto.png").is_file() and (folder / "history_val_acc.png").is_file()
     # re-running the finished command resumes it: nothing to do, same study, same trials
     assert main(["study=lambdas_pareto", f"--study-name={env['name']}", "--n-trials=3", f"--storage={storage}",
                  *FAST, *env["paths"]]) == 0

@@ -220,3 +220,15 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         gt[split] = feature_statistics(f, centered=centered)
     tracker.log_metrics({"classifier_test_acc": info["test_accuracy"], "classifier_train_acc": info["train_accuracy"]})
     return EvalClassifier(model, gt, centered, {"source": str(ck), **info})
+
+
+def with_reference(classifier: EvalClassifier, dataset: MotionDataset, max_len: int) -> EvalClassifier:
+    """The same classifier with ``dataset``'s GT statistics as the ``test`` reference of FID.
+
+    For evaluating on the validation split: its ``fid_te`` is then the distance to the validation
+    motions, and nothing of the test split is read.
+    """
+    feats, acc = _gt_features(classifier.model, dataset, max_len)
+    gt = {**classifier.gt, "test": feature_statistics(feats, centered=classifier.centered)}
+    return EvalClassifier(classifier.model, gt, classifier.centered,
+                          {**classifier.info, "reference": f"{dataset.split} ({acc:.1f} % GT accuracy)"})

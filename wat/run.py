@@ -12,6 +12,7 @@ from __future__ import annotations
 import copy
 import json
 import logging
+import os
 import subprocess
 import sys
 from collections.abc import Mapping
@@ -26,10 +27,10 @@ from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers
 from wat.data.dataset import DataError, MotionDataset
-from wat.data.loading import load_split, make_sampler, split_paths
+from wat.data.loading import carve_validation, load_split, make_sampler, split_paths
 from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
-from wat.eval_classifier import load_eval_classifier
+from wat.eval_classifier import load_eval_classifier, with_reference
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write
 from wat.rng import torch_global_seed
@@ -70,32 +71,45 @@ def _cli_overrides() -> list[str]:
 
 @dataclass
 class RunData:
-    """The data of one run: both splits, the training sampler and the validation-loss sampler."""
+    """The data of one run.
 
+    Attributes:
+        training_split: the whole training split (the evaluation classifier's data, Table 1's counts).
+        train: what the method trains on: the training split minus the validation split.
+        val: the validation split (carved from the training split), or None (``dataset.val=null``).
+        test: the test split (evaluated once, at the end).
+        sampler: training batches from ``train``.
+        val_sampler: validation-loss batches from ``val`` (None without a validation split).
+    """
+
+    training_split: MotionDataset
     train: MotionDataset
+    val: MotionDataset | None
     test: MotionDataset
     sampler: TrainingSampler
-    val_sampler: TrainingSampler
+    val_sampler: TrainingSampler | None
 
 
 def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
-    """Load both splits of ``data_cfg`` (generating the embedded dataset if needed) and build the samplers.
+    """Load the splits of ``data_cfg`` (generating the embedded dataset if needed) and build the samplers.
 
     Transitions are loaded whenever the dataset has them (Table 1 counts them); only gt-transi trains
-    on them. The validation-loss sampler draws from the test split without gt transitions, at the
-    training sampler's ``step``.
+    on them. The validation split is carved from the training split (``dataset.val``,
+    :func:`wat.data.loading.carve_validation`); the validation-loss sampler draws from it without gt
+    transitions, at the training sampler's ``step``. The test split is never sampled from here.
     """
     tr_file = split_paths(data_cfg, data_dir)["train"][1]
     with_tr = bool(data_cfg["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
-    train = load_split(data_cfg, data_dir, "train", with_transitions=with_tr)
+    training_split = load_split(data_cfg, data_dir, "train", with_transitions=with_tr)
     test = load_split(data_cfg, data_dir, "test", with_transitions=False)
-    if train.n_features != data_cfg["n_features"]:
-        raise DataError(f"{train.path}: models {train.n_features} dims but dataset.n_features is "
+    if training_split.n_features != data_cfg["n_features"]:
+        raise DataError(f"{training_split.path}: models {training_split.n_features} dims but dataset.n_features is "
                         f"{data_cfg['n_features']}; fix dataset.n_features or dataset.feature_index")
+    train, val = carve_validation(training_split, data_cfg.get("val"))
     sampler = make_sampler(train, data_cfg)
-    val_sampler = make_sampler(test, {**data_cfg, "sampler": {**data_cfg["sampler"], "gt_transi": False,
-                                                              "step": sampler.step}})
-    return RunData(train, test, sampler, val_sampler)
+    val_sampler = None if val is None else make_sampler(
+        val, {**data_cfg, "sampler": {**data_cfg["sampler"], "gt_transi": False, "step": sampler.step}})
+    return RunData(training_split, train, val, test, sampler, val_sampler)
 
 
 def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.ndarray], test: MotionDataset) -> Path:
@@ -165,21 +179,22 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
         killed_by: exception types that mark the MLflow run KILLED rather than FAILED (e.g. a pruned
             trial); the exception still propagates.
     """
+    check_mandatory(cfg)
     cfg, resolved, chash = prepare(cfg)
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
     if (rdir / "metrics.json").exists():
         log.info("already finished: %s (config %s); not retrained", rdir, chash)
         return json.loads((rdir / "metrics.json").read_text())
-    if eval_cfg["fid_mode"] not in ("paper", "standard"):  # checked before any work is done
-        raise DataError(f"eval.fid_mode must be 'paper' or 'standard', got {eval_cfg['fid_mode']!r}")
+    check_eval(eval_cfg)  # bad input is reported before any work is done
+    trainer = make_trainer(resolved["trainer"])
     data = load_data(data_cfg, paths["data_dir"])
     with torch_global_seed(int(cfg.seed)):  # parameter initialisation draws from torch's global generator
         model = instantiate(cfg.method.model)
-    trainer = Trainer(**resolved["trainer"])
     run_tags = make_tags(cfg, chash, tags)
     meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
-            "horizon": data.sampler.horizon, "train_sequences": len(data.train), "test_sequences": len(data.test)}
+            "horizon": data.sampler.horizon, "train_sequences": len(data.train),
+            "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test)}
     n_params = sum(p.numel() for p in model.parameters())
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, run_tags, n_params, data.sampler.horizon,
              data.sampler.step)
@@ -191,11 +206,18 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
                           val_sampler=data.val_sampler, callbacks=callbacks)
-        classifier = load_eval_classifier(data_cfg, data.train, data.test, paths["output_dir"],
+        classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                           eval_cfg["fid_mode"] == "standard", tracker)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+        val_scores = {}
+        if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
+            on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
+            val_scores = {f"val_{k}": v for k, v in
+                          evaluate(model, data.val, eval_cfg, data_cfg, trainer.dtype, on_val, stop_fn)[0].items()}
         scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn)
-        scores = {"params": float(n_params), **scores, **table1_statistics(data.train, data.test)}
+        scores = {"params": float(n_params), **scores, **val_scores,
+                  **table1_statistics(data.training_split, data.test),
+                  "data_val": float(0 if data.val is None else len(data.val))}
         tracker.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
         tracker.log_artifact(rdir / CHECKPOINT)
@@ -206,20 +228,107 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     return metrics
 
 
+def check_eval(eval_cfg: Mapping[str, Any]) -> None:
+    """Raise :class:`DataError` naming the first bad field of the resolved ``eval`` node (checked before any work)."""
+    for field, allowed in {"fid_mode": ("paper", "standard"), "dtw_backend": ("exact", "fastdtw")}.items():
+        if eval_cfg.get(field) not in allowed:
+            raise DataError(f"eval.{field} must be one of {list(allowed)}, got {eval_cfg.get(field)!r}")
+    for field, low in {"k": 2, "histories_per_action": 1, "batch_histories": 1, "chain_steps": 0,
+                       "chain_histories_per_action": 1, "figure_samples": 1}.items():
+        v = eval_cfg.get(field)
+        if not isinstance(v, int) or isinstance(v, bool) or v < low:
+            why = " (Div and Div_w compare pairs of samples)" if field == "k" else ""
+            raise DataError(f"eval.{field} must be an integer >= {low}, got {v!r}{why}")
+    seeds = eval_cfg.get("seeds")
+    if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
+        raise DataError(f"eval.seeds must be a non-empty list of integers, got {seeds!r}")
+
+
+def check_mandatory(cfg: DictConfig) -> None:
+    """Raise :class:`DataError` naming the mandatory values (``???`` in their config file) left unset."""
+    missing = sorted(OmegaConf.missing_keys(cfg))
+    if missing:
+        raise DataError(f"{', '.join(missing)}: mandatory (??? in its config file); set it on the command line: "
+                        f"{missing[0]}=<value>")
+
+
+def make_trainer(trainer_cfg: Mapping[str, Any]) -> Trainer:
+    """The :class:`~wat.train.Trainer` of the resolved ``trainer`` node (it validates its fields)."""
+    try:
+        return Trainer(**trainer_cfg)
+    except TypeError as exc:  # a key the Trainer does not take, or one it needs that was removed
+        raise DataError(f"trainer: {exc}; the trainer keys are those of conf/trainer/default.yaml") from exc
+
+
+def _one_line(text: str) -> str:
+    """``text``'s non-empty lines joined by ``; `` (an error message printed as one line)."""
+    return "; ".join(ln.strip().rstrip(".") for ln in text.splitlines() if ln.strip())
+
+
+def _hydra_error_line(exc: Exception) -> str:
+    """Hydra's multi-line composition error as one line naming the option or key, and the fix."""
+    from hydra.errors import MissingConfigException
+    from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
+
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options:
+        group, _, name = exc.missing_cfg_file.rpartition("/")
+        return f"{group}={name}: no such option; choose one of {', '.join(exc.options)}"
+    text = _one_line(str(exc).split("Config search path:")[0])
+    cause = exc.__cause__
+    if isinstance(cause, OmegaConfBaseException) and cause.full_key and isinstance(cause.parent_node, DictConfig):
+        parent = cause.full_key.rpartition(".")[0] or "the root config"
+        keys = ", ".join(str(k) for k in cause.parent_node if k != "hydra")
+        what = "no such key" if isinstance(cause, ConfigKeyError | ConfigAttributeError) else _one_line(cause.msg)
+        hint = text.rpartition("; ")[2]  # Hydra's "To append to your config use +key=value"
+        return f"{cause.full_key}: {what} ({parent} has: {keys}); {hint[:1].lower()}{hint[1:]}"
+    override = getattr(exc, "override", None)  # an override that does not parse
+    return f"{override}: {text}" if override else text
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def _hydra_main(cfg: DictConfig) -> Any:
+    from hydra.errors import InstantiationException
+    from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
+
     try:
         return run(cfg)
     except (DataError, NonFiniteLossError) as exc:
-        log.error("%s", exc)
-        sys.exit(1)
+        log.error("%s", _one_line(str(exc)))
+    except (MissingMandatoryValue, InterpolationResolutionError) as exc:
+        log.error("%s: %s", exc.full_key, str(exc.msg).splitlines()[0])
+    except InstantiationException as exc:
+        if not isinstance(exc.__cause__, ValueError):  # only a constructor's own check of its arguments
+            raise
+        node = str(exc).rpartition("full_key: ")[2].strip() if "full_key: " in str(exc) else "_target_"
+        log.error("%s: %s", node, _one_line(str(exc.__cause__)))
+    sys.exit(1)
 
 
 def main() -> Any:
-    """``python -m wat.run``: registers resolvers, expands ``group=all``, hands over to Hydra."""
+    """``python -m wat.run``: registers resolvers, expands ``group=all``, hands over to Hydra.
+
+    Bad input ends with one ``ERROR`` line naming the field, option or file and exit status 1, no
+    traceback: Hydra's composition errors (an unknown option or key, an override that does not parse)
+    are reported here, the run's own (:func:`check_mandatory`, :func:`check_eval`, :class:`DataError`, ...) in
+    ``_hydra_main``.
+    ``HYDRA_FULL_ERROR=1`` keeps Hydra's own report and traceback.
+    """
+    from hydra.errors import ConfigCompositionException, OverrideParseException
+
     register_resolvers()
     sys.argv = expand_all(sys.argv)
-    return _hydra_main()
+    if os.environ.get("HYDRA_FULL_ERROR"):
+        return _hydra_main()
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors instead of printing them over several lines
+    try:
+        return _hydra_main()
+    except (ConfigCompositionException, OverrideParseException) as exc:
+        err = logging.StreamHandler()  # on stderr, as the job log prints it (Hydra's logging may not be set up)
+        err.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+        err.handle(logging.LogRecord(log.name, logging.ERROR, __file__, 0, "%s", (_hydra_error_line(exc),), None))
+        sys.exit(1)
+    finally:
+        os.environ.pop("HYDRA_FULL_ERROR", None)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ The evaluation classifier's training loop (:func:`wat.eval_classifier.train_clas
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Iterable, Mapping
 from functools import partial
@@ -29,6 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from wat.data.dataset import DataError
 from wat.data.training_sampler import TrainingSampler
 from wat.files import atomic_write
 from wat.models.predictor import Predictor
@@ -71,7 +73,8 @@ class Trainer:
 
     Args:
         epochs: number of epochs.
-        epochs_fix: epochs at constant lr before the linear decay.
+        epochs_fix: epochs at constant lr before the linear decay; above ``epochs`` it is clamped to
+            ``epochs`` (a warning says so), so ``trainer.epochs=N`` alone works for any ``N >= 1``.
         lr: initial Adam learning rate.
         grad_clip: max global gradient norm (clipped before the step); None disables.
         batch_size: histories per batch (rows per batch are more: pseudo transitions are added).
@@ -82,15 +85,42 @@ class Trainer:
         dtype: ``float32`` or ``float64``.
         threads: torch intra-op threads (None: leave torch's default).
         progress: show a progress bar (it switches itself off when stderr is not a terminal).
+
+    Raises:
+        DataError: a field out of range or of the wrong type (one line: ``trainer.<field> must be ...``).
     """
 
     def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None, batch_size: int,
                  samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, dtype: str,
                  threads: int | None, progress: bool) -> None:
-        if dtype not in DTYPES:
-            raise ValueError(f"trainer.dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
-        if epochs < 1 or not 0 <= epochs_fix <= epochs:
-            raise ValueError("trainer.epochs must be >= 1 and 0 <= trainer.epochs_fix <= trainer.epochs")
+        def bad(field: str, rule: str, value: Any) -> DataError:
+            return DataError(f"trainer.{field} must be {rule}, got {value!r}")
+
+        def number(v: Any) -> bool:
+            return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+        def integer(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        for field, value, low in (("epochs", epochs, 1), ("epochs_fix", epochs_fix, 0), ("batch_size", batch_size, 1),
+                                  ("samples_per_epoch", samples_per_epoch, 1), ("val_every", val_every, 0),
+                                  ("checkpoint_every", checkpoint_every, 1), ("val_batches", val_batches, 1)):
+            if not integer(value) or value < low:
+                raise bad(field, f"an integer >= {low}", value)
+        if not number(lr) or lr <= 0:
+            raise bad("lr", "a number > 0", lr)
+        if grad_clip is not None and (not number(grad_clip) or grad_clip <= 0):
+            raise bad("grad_clip", "a number > 0 or null", grad_clip)
+        if not isinstance(dtype, str) or dtype not in DTYPES:
+            raise bad("dtype", f"one of {sorted(DTYPES)}", dtype)
+        if threads is not None and (not integer(threads) or threads < 1):
+            raise bad("threads", "an integer >= 1 or null", threads)
+        if not isinstance(progress, bool):
+            raise bad("progress", "true or false", progress)
+        if epochs_fix > epochs:
+            log.warning("trainer.epochs_fix %d > trainer.epochs %d: clamped to %d (constant lr throughout)",
+                        epochs_fix, epochs, epochs)
+            epochs_fix = epochs
         self.epochs = epochs
         self.epochs_fix = epochs_fix
         self.lr = lr
@@ -187,7 +217,7 @@ class Trainer:
         if last.exists():
             ck = torch.load(last, map_location="cpu", weights_only=False)
             if ck["meta"].get("config_hash") != meta.get("config_hash"):
-                raise RuntimeError(f"{last} belongs to another config ({ck['meta'].get('config_hash')}); "
+                raise DataError(f"{last} belongs to another config ({ck['meta'].get('config_hash')}); "
                                    "delete it or change paths.output_dir")
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])

@@ -14,6 +14,10 @@ max_len: 201
 file: ${paths.data_dir}/ntu_35_201_wact_candi_{split}.npz
 transition_file: null
 synthetic: null
+# Validation split (the per-epoch validation loss, sweep objectives, any selection), carved from the
+# TRAINING split, never from test: the authors' files carry no subject ids, so a seeded 10 % of every
+# action's training sequences. dataset.val=null trains on the whole training split (the paper's tables).
+val: {subjects: null, fraction: 0.1, seed: 0}
 sampler: {padding: 50, weakly_sup: true, gt_transi: false, gt_transi_prob: 0.3, pairs_per_history: one, retry_other_actions: false,
   action_with_replacement: true, candidate_top_k: null, candidate_draws: 10, draw_with_replacement: false, length_check: sequence,
   step: auto, step_quantile: 0.9, max_t0: 25, window_fraction: 0.1, window_min: 25, random_start: true}

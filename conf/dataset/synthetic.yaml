@@ -30,6 +30,10 @@ synthetic:
   transition_frames: [6, 20]
   candidate_top_k: 10
   seed: 0
+# Validation split (the per-epoch validation loss, sweep objectives, any selection), carved from the
+# TRAINING subjects, never from test: training subject 5 (the generator's last training subject).
+# dataset.val=null trains on the whole training split (the paper's tables; reports.reproduce does it).
+val: {subjects: [5], fraction: null, seed: 0}
 sampler:
   padding: 20                  # P
   weakly_sup: true

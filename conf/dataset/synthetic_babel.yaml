@@ -33,6 +33,10 @@ synthetic:
   transition_frames: [6, 20]
   candidate_top_k: 10
   seed: 0
+# Validation split (the per-epoch validation loss, sweep objectives, any selection), carved from the
+# TRAINING subjects, never from test: training subject 8 (the generator's last training subject).
+# dataset.val=null trains on the whole training split (the paper's tables; reports.reproduce does it).
+val: {subjects: [8], fraction: null, seed: 0}
 sampler: {padding: 50, weakly_sup: true, gt_transi: false, gt_transi_prob: 0.3, pairs_per_history: all, retry_other_actions: false,
   action_with_replacement: true, candidate_top_k: 5, candidate_draws: 5, draw_with_replacement: true, length_check: horizon,
   step: auto, step_quantile: 0.9, max_t0: 25, window_fraction: 0.1, window_min: 10, random_start: true}

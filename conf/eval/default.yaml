@@ -9,3 +9,6 @@ chain_steps: 5              # Table 4: 5-action recursions (0 disables)
 chain_histories_per_action: 4
 fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances
 figure_samples: 4           # samples per label from one fixed history, logged for the report figures
+# also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
+# test split is always evaluated once, at the end
+validation: false

@@ -2,3 +2,6 @@
 defaults: [default]
 histories_per_action: 50
 chain_histories_per_action: 10
+# also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
+# test split is always evaluated once, at the end
+validation: false

@@ -8,3 +8,6 @@ chain_steps: 2
 chain_histories_per_action: 1
 fid_mode: paper
 figure_samples: 2
+# also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
+# test split is always evaluated once, at the end
+validation: false

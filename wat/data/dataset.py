@@ -15,6 +15,7 @@ Validation raises :class:`DataError` with a one-line message naming the file, th
 
 from __future__ import annotations
 
+import copy
 import pickle
 import zipfile
 from dataclasses import dataclass
@@ -88,6 +89,8 @@ class MotionDataset:
             as the official code does).
         candidates: ``'<action>_<idx>'`` -> action' -> int64 candidate indices, best first.
         transitions: real transition sequences (empty unless ``transition_path`` is given).
+        subjects: action -> ``(n,)`` subject id of each sequence, where the file has the optional
+            ``subjects`` key (the embedded dataset does; the authors' preprocessed files do not), else None.
     """
 
     def __init__(self, *, path: str, split: str, variant: str, stored_dim: int, feature_index: list[int] | None,
@@ -122,6 +125,32 @@ class MotionDataset:
         self.sequences = {a: [self._model_view(s) for s in self.raw[a]] for a in self.actions}
         self.candidates = self._check_candidates(cand)
         self.transitions = [] if transition_path is None else self._load_transitions(Path(transition_path), source)
+        self.subjects = self._check_subjects(arrays.get("subjects"))
+
+    def subset(self, keep: dict[str, np.ndarray], split: str, with_transitions: bool) -> MotionDataset:
+        """A copy holding only the sequences ``keep[action]`` (indices into this split), renumbered.
+
+        ``data_cand`` is restricted to the kept sequences and re-indexed, so candidates never point
+        outside the subset (a validation split carved from training subjects pairs only among itself).
+
+        Args:
+            keep: action -> int64 indices of the sequences to keep, in the order they keep.
+            split: the subset's name (for messages), e.g. ``val``.
+            with_transitions: keep this split's real transition sequences (else none).
+        """
+        out = copy.copy(self)
+        out.split = split
+        keep = {a: np.asarray(keep[a], dtype=np.int64) for a in self.actions}
+        new_index = {a: {int(old): new for new, old in enumerate(keep[a])} for a in self.actions}
+        out.raw = {a: [self.raw[a][i] for i in keep[a]] for a in self.actions}
+        out.sequences = {a: [self.sequences[a][i] for i in keep[a]] for a in self.actions}
+        out.candidates = {
+            f"{a}_{new}": {b: np.array([new_index[b][int(c)] for c in self.candidates[f"{a}_{old}"][b]
+                                        if int(c) in new_index[b]], dtype=np.int64) for b in self.actions}
+            for a in self.actions for new, old in enumerate(keep[a])}
+        out.subjects = None if self.subjects is None else {a: self.subjects[a][keep[a]] for a in self.actions}
+        out.transitions = list(self.transitions) if with_transitions else []
+        return out
 
     # -- validation -------------------------------------------------------------------------------
     def _pose_array(self, seq: object, action: str, idx: int, variant: str) -> np.ndarray:
@@ -173,6 +202,15 @@ class MotionDataset:
                     entry[b] = idx
                 out[key] = entry
         return out
+
+    def _check_subjects(self, subjects: object) -> dict[str, np.ndarray] | None:
+        if subjects is None:
+            return None
+        if isinstance(subjects, np.ndarray) and subjects.dtype == object and subjects.shape == ():
+            subjects = subjects.item()
+        if not isinstance(subjects, dict) or any(len(subjects.get(a, ())) != len(self.raw[a]) for a in self.actions):
+            raise DataError(f"{self.path}: 'subjects' must map every action to one subject id per sequence")
+        return {a: np.asarray(subjects[a], dtype=np.int64) for a in self.actions}
 
     def _load_transitions(self, path: Path, source: str) -> list[TransitionSequence]:
         arrays = _load_npz(path, f"{self.split} transition", source, "dataset.transition_file")

@@ -1,6 +1,7 @@
 """``python -m wat.data.describe [dataset=NAME ...]``: generate/load a dataset and print its statistics.
 
-Prints the Table-1-style row and the properties of :mod:`wat.data.summary` as JSON.
+Prints the Table-1-style row, the three splits a run uses (training part, validation split carved from
+the training split by ``dataset.val``, test split) and the properties of :mod:`wat.data.summary` as JSON.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from wat.data.dataset import DataError
-from wat.data.loading import load_split
+from wat.data.loading import carve_validation, load_split
 from wat.data.summary import summarize, table1_row
 
 log = logging.getLogger("wat.data.describe")
@@ -31,6 +32,9 @@ def describe(cfg: DictConfig) -> dict[str, Any]:
     stats = summarize(train, test, window_fraction=s["window_fraction"], window_min=s["window_min"], step=s["step"],
                       step_quantile=s["step_quantile"], max_t0=s["max_t0"], stop_window=data_cfg["stop"]["window"],
                       stop_threshold=data_cfg["stop"]["threshold"])
+    fit, val = carve_validation(train, data_cfg.get("val"))
+    stats["splits"] = {"train": len(fit), "val": 0 if val is None else len(val), "test": len(test),
+                       "val_rule": data_cfg.get("val")}
     stats["files"] = str(train.path.parent)
     return stats
 
@@ -45,6 +49,9 @@ def main(cfg: DictConfig) -> None:
         sys.exit(1)
     print("| dataset | motion len. | train | test | transi. | action |")
     print(table1_row(cfg.dataset.name, stats))
+    sp = stats["splits"]
+    print(f"splits: train {sp['train']} + validation {sp['val']} (dataset.val: {sp['val_rule']}) of the "
+          f"{stats['train']} training sequences; test {sp['test']}")
     print(json.dumps(stats, indent=1))
 
 

@@ -1,10 +1,13 @@
-"""From a ``dataset`` config node to loaded splits (generating the embedded dataset when needed)."""
+"""From a ``dataset`` config node to loaded splits (generating the embedded dataset when needed),
+the validation split carved from the training split, the training sampler and the horizon."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from wat.data.dataset import DataError, MotionDataset
 from wat.data.synthetic import SyntheticSpec, ensure_synthetic
@@ -58,6 +61,58 @@ def load_split(data_cfg: Mapping[str, Any], data_dir: str, split: str, with_tran
         transition_path=str(tr) if (with_transitions and tr is not None) else None,
         source=str(data_cfg["source"]), config_key="dataset.file",
     )
+
+
+def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None
+                     ) -> tuple[MotionDataset, MotionDataset | None]:
+    """Split a validation set off the training split (never off the test split).
+
+    Args:
+        train: the whole training split.
+        val_cfg: ``dataset.val``: ``{subjects: [ids]}`` (those training subjects are held out; needs a
+            file with subject ids, as the embedded dataset's), ``{fraction: f, seed: s}`` (a seeded
+            fraction of every action's training sequences, at least one), or None (no validation split:
+            train on the whole training split, as the paper does).
+
+    Returns:
+        ``(training part, validation part or None)``. The training part keeps the real transition
+        sequences; ``data_cand`` of each part only points into that part.
+
+    Raises:
+        DataError: a malformed ``dataset.val``, unknown subjects, or an action left without a training or
+            a validation sequence.
+    """
+    if val_cfg is None:
+        return train, None
+    subjects, fraction = val_cfg.get("subjects"), val_cfg.get("fraction")
+    if (subjects is None) == (fraction is None):
+        raise DataError("dataset.val: set exactly one of dataset.val.subjects and dataset.val.fraction, "
+                        "or dataset.val=null to train on the whole training split")
+    if subjects is not None:
+        if train.subjects is None:
+            raise DataError(f"dataset.val.subjects: {train.path} has no subject ids; use dataset.val.fraction")
+        ids = {int(s) for s in subjects}
+        known = {int(s) for a in train.actions for s in train.subjects[a]}
+        if not ids <= known:
+            raise DataError(f"dataset.val.subjects: {sorted(ids - known)} are not training subjects of "
+                            f"{train.path} (its training subjects: {sorted(known)})")
+        is_val = {a: np.isin(train.subjects[a], sorted(ids)) for a in train.actions}
+    else:
+        if not 0.0 < float(fraction) < 1.0:
+            raise DataError(f"dataset.val.fraction must lie in (0, 1), got {fraction}")
+        rng = np.random.default_rng(int(val_cfg.get("seed") or 0))
+        is_val = {}
+        for a in train.actions:
+            n = len(train.raw[a])
+            mask = np.zeros(n, dtype=bool)
+            mask[rng.choice(n, size=min(n - 1, max(1, round(float(fraction) * n))), replace=False)] = True
+            is_val[a] = mask
+    for a, mask in is_val.items():
+        if mask.all() or not mask.any():
+            raise DataError(f"dataset.val: action '{a}' would have {'no training' if mask.all() else 'no validation'} "
+                            "sequences; choose other dataset.val.subjects or another fraction")
+    return (train.subset({a: np.flatnonzero(~m) for a, m in is_val.items()}, "train", with_transitions=True),
+            train.subset({a: np.flatnonzero(m) for a, m in is_val.items()}, "val", with_transitions=False))
 
 
 def make_sampler(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> TrainingSampler:

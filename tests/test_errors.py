@@ -1,0 +1,140 @@
+"""Bad input to ``python -m wat.run``: one ERROR line naming the field, option or file; exit 1; no traceback;
+no FINISHED MLflow run. (``tests/test_run.py`` covers a missing data file of ``dataset=grab``.)"""
+
+from __future__ import annotations
+
+import logging
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import FAST, compose_cfg
+
+from wat.data.dataset import DataError
+from wat.run import check_eval, prepare, run_dir_for
+from wat.train import CHECKPOINT, Trainer
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One data directory for the module: the embedded dataset is generated once."""
+    return tmp_path_factory.mktemp("data")
+
+
+def _args(tmp: Path, data: Path, extra: list[str], fast: list[str] = FAST) -> list[str]:
+    return [f"paths.output_dir={tmp / 'out'}", f"paths.data_dir={data}", f"tracking.uri=sqlite:///{tmp / 'mlflow.db'}",
+            *fast, *extra]
+
+
+def _cli(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "HYDRA_FULL_ERROR"}
+    return subprocess.run([sys.executable, "-m", "wat.run", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=600, env={**env, "OMP_NUM_THREADS": "1"})
+
+
+def _statuses(db: Path) -> list[str]:
+    if not db.exists():
+        return []
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(f"sqlite:///{db}")
+    return [r.info.status for r in client.search_runs([e.experiment_id for e in client.search_experiments()])]
+
+
+def _fails_with(p: subprocess.CompletedProcess, tmp: Path, needles: tuple[str, ...], only: bool) -> str:
+    """Exit 1, no traceback, exactly one ERROR line holding every needle (the whole output if ``only``),
+    and no FINISHED run in the store."""
+    out = p.stdout + p.stderr
+    assert p.returncode == 1, out[-3000:]
+    assert "Traceback" not in out, out[-3000:]
+    errors = [ln for ln in out.splitlines() if "[ERROR]" in ln]
+    assert len(errors) == 1, out[-3000:]
+    assert all(n in errors[0] for n in needles), errors[0]
+    if only:  # failed before any work: nothing else printed
+        assert out.strip().splitlines() == errors, out[-3000:]
+    assert "FINISHED" not in _statuses(tmp / "mlflow.db")
+    return errors[0]
+
+
+BEFORE_ANY_WORK = {  # overrides -> what the one line must say
+    "lr": (["trainer.lr=-1"], ("trainer.lr must be a number > 0, got -1",)),
+    "epochs": (["trainer.epochs=0"], ("trainer.epochs must be an integer >= 1, got 0",)),
+    "dtype": (["trainer.dtype=float16"], ("trainer.dtype", "float32", "'float16'")),
+    "batch_size": (["trainer.batch_size=0"], ("trainer.batch_size must be an integer >= 1, got 0",)),
+    "fid_mode": (["eval.fid_mode=foo"], ("eval.fid_mode", "'paper'", "'foo'")),
+    "k": (["eval.k=0"], ("eval.k must be an integer >= 2, got 0",)),
+    "method": (["method=nope"], ("method=nope", "act2mot", "dlow_vae", "wat")),
+    "dataset": (["dataset=nope"], ("dataset=nope", "synthetic_grab")),
+    "key": (["trainer.nope=1"], ("trainer.nope: no such key", "epochs_fix", "+trainer.nope=1")),
+    "mandatory": (["method=dlow"], ("method.model.stage1_run_id", "mandatory")),
+    "npz": (["dataset.synthetic=null", 'dataset.file="TMP/bad_{split}.npz"'], ("bad_train.npz", "not a readable .npz")),
+}
+
+
+@pytest.mark.parametrize("case", list(BEFORE_ANY_WORK))
+def test_bad_input_stops_before_any_work(tmp_path: Path, case: str) -> None:
+    extra, needles = BEFORE_ANY_WORK[case]
+    for split in ("train", "test"):
+        (tmp_path / f"bad_{split}.npz").write_bytes(b"not an npz")
+    p = _cli(_args(tmp_path, tmp_path / "data", [a.replace("TMP", str(tmp_path)) for a in extra]), tmp_path)
+    _fails_with(p, tmp_path, needles, only=True)
+    assert not (tmp_path / "data").exists() and not (tmp_path / "out" / "runs").exists()  # no data, no run
+
+
+def test_foreign_checkpoint_in_the_run_directory(tmp_path: Path, data_dir: Path) -> None:
+    args = _args(tmp_path, data_dir, [])
+    _, _, chash = prepare(compose_cfg(args))
+    last = run_dir_for(compose_cfg(args), str(tmp_path / "out"), chash) / CHECKPOINT
+    last.parent.mkdir(parents=True)
+    torch.save({"meta": {"config_hash": "0123456789ab"}}, last)
+    line = _fails_with(_cli(args, tmp_path), tmp_path, (str(last), "belongs to another config"), only=False)
+    assert "delete it" in line and _statuses(tmp_path / "mlflow.db") == ["FAILED"]
+
+
+def test_missing_official_classifier_folder(tmp_path: Path, data_dir: Path) -> None:
+    # tracking=none: a new sqlite store costs seconds, and the test above already checks the FAILED run
+    p = _cli(_args(tmp_path, data_dir, ["tracking=none", f"dataset.official_classifier={tmp_path / 'nope'}"]), tmp_path)
+    _fails_with(p, tmp_path, (str(tmp_path / "nope"), "dataset.official_classifier"), only=False)
+
+
+def test_epochs_below_epochs_fix_is_clamped_with_a_warning(tmp_path: Path, data_dir: Path) -> None:
+    fast = ["eval=quick", "tracking=none", "trainer.samples_per_epoch=8", "trainer.batch_size=4", *FAST[2:]]
+    p = _cli(_args(tmp_path, data_dir, ["trainer=default", "trainer.epochs=1"], fast), tmp_path)  # epochs_fix: 10
+    assert p.returncode == 0, (p.stdout + p.stderr)[-3000:]
+    assert "trainer.epochs_fix 10 > trainer.epochs 1: clamped to 1" in p.stderr + p.stdout
+    assert len(list((tmp_path / "out" / "runs").rglob("metrics.json"))) == 1
+
+
+def _trainer_kw(**kw: object) -> dict:
+    return {"epochs": 2, "epochs_fix": 1, "lr": 1e-3, "grad_clip": None, "batch_size": 4, "samples_per_epoch": 8,
+            "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "dtype": "float32", "threads": None,
+            "progress": False, **kw}
+
+
+@pytest.mark.parametrize(("field", "value"), [("lr", float("nan")), ("lr", "1e-3"), ("grad_clip", 0.0),
+                                              ("epochs", 2.0), ("epochs_fix", -1), ("threads", 0),
+                                              ("samples_per_epoch", 0), ("checkpoint_every", 0), ("val_batches", 0),
+                                              ("progress", "yes")])
+def test_trainer_names_the_bad_field(field: str, value: object) -> None:
+    with pytest.raises(DataError, match=rf"^trainer\.{field} must be "):
+        Trainer(**_trainer_kw(**{field: value}))
+
+
+def test_trainer_clamps_epochs_fix(caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level(logging.WARNING, logger="wat.train"):
+        t = Trainer(**_trainer_kw(epochs=3, epochs_fix=10))
+    assert (t.epochs, t.epochs_fix) == (3, 3) and "clamped to 3" in caplog.text
+
+
+@pytest.mark.parametrize(("field", "value"), [("k", 1), ("histories_per_action", 0), ("batch_histories", 0),
+                                              ("chain_steps", -1), ("seeds", []), ("dtw_backend", "fast"),
+                                              ("figure_samples", 0)])
+def test_check_eval_names_the_bad_field(field: str, value: object) -> None:
+    good = {"k": 3, "histories_per_action": 2, "seeds": [26], "batch_histories": 2, "dtw_backend": "exact",
+            "chain_steps": 2, "chain_histories_per_action": 1, "fid_mode": "paper", "figure_samples": 2}
+    check_eval(good)
+    with pytest.raises(DataError, match=rf"^eval\.{field} must be "):
+        check_eval({**good, field: value})
