@@ -186,12 +186,19 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
         The stage-1 model's ``state_dict``.
 
     Raises:
-        ValueError: if the run is tagged with another method than ``dlow_vae``, or has no ``last.pt``.
+        ValueError: if the run does not exist, is tagged with another method than ``dlow_vae``, or has no
+            ``last.pt``.
     """
+    from mlflow.exceptions import MlflowException
+
     from wat.tracking import mlflow_client  # imports MLflow, only when stage 1 is actually loaded
 
     client = mlflow_client(tracking_uri)
-    run = client.get_run(run_id)
+    try:
+        run = client.get_run(run_id)
+    except MlflowException as exc:  # an unknown id: say which setting names it
+        raise ValueError(f"stage1_run_id {run_id!r}: no such run in {tracking_uri}; set method.model.stage1_run_id "
+                         "to the MLflow run id of a finished method=dlow_vae run") from exc
     method = run.data.tags.get("method")
     if method is not None and method != "dlow_vae":
         raise ValueError(f"stage1_run_id {run_id} is a '{method}' run; DLow's stage 1 must be a dlow_vae run")

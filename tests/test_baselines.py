@@ -320,6 +320,8 @@ def test_dlow_loads_stage1_from_mlflow(tmp_path: Path) -> None:
         dlow_module.load_stage1(wrong, uri)
     with pytest.raises(ValueError, match="last.pt"):
         dlow_module.load_stage1(empty, uri)
+    with pytest.raises(ValueError, match="no such run .*method.model.stage1_run_id"):
+        dlow_module.load_stage1("no-such-run-id", uri)
 
 
 # ------------------------------------------------------------------------------------------ Action2Motion
