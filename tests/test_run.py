@@ -205,3 +205,22 @@ def test_artifacts_live_with_the_store_not_in_the_working_directory(tmp_path: Pa
     assert not any(cwd.iterdir())  # no mlruns/ (or anything else) where the command ran
     arts = list((tmp_path / "out" / "mlartifacts").rglob("last.pt"))
     assert len(arts) == 1  # the checkpoint artifact beside the sqlite store
+
+
+def test_an_interrupted_run_resumes_in_the_same_mlflow_run(tmp_path: Path) -> None:
+    def interrupt(epoch: int, metrics: object) -> None:
+        raise KeyboardInterrupt  # as Ctrl-C after the first epoch
+
+    with pytest.raises(KeyboardInterrupt):
+        run(_cfg(tmp_path, []), callbacks=[interrupt])
+    first = _runs(tmp_path)
+    assert len(first) == 1 and first.iloc[0]["status"] == "KILLED"
+    run(_cfg(tmp_path, []))  # the same command again
+    runs = _runs(tmp_path)
+    assert len(runs) == 1 and runs.iloc[0]["run_id"] == first.iloc[0]["run_id"]  # one run per config
+    assert runs.iloc[0]["status"] == "FINISHED"
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient("sqlite:///" + str(tmp_path / "out" / "mlflow.db"))
+    hist = client.get_metric_history(runs.iloc[0]["run_id"], "train_loss")
+    assert sorted(h.step for h in hist) == [0, 1]  # continuous from epoch 0, no repeated epoch

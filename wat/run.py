@@ -35,7 +35,7 @@ from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write
 from wat.rng import torch_global_seed
 from wat.tracking import MLflowTracker, NullTracker, Tracker, flatten, tracking_uri
-from wat.train import CHECKPOINT, EpochCallback, NonFiniteLossError, Trainer
+from wat.train import CHECKPOINT, EpochCallback, NonFiniteLossError, Trainer, checkpoint_meta
 
 log = logging.getLogger("wat.run")
 
@@ -148,14 +148,17 @@ def make_tags(cfg: DictConfig, chash: str, extra: Mapping[str, str] | None) -> d
 
 
 def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_run_id: str | None,
-                 killed_by: tuple[type[BaseException], ...]) -> Tracker:
-    """The run's tracker: an MLflow run in ``tracking.uri`` (``tracking.enabled``), else a no-op one."""
+                 killed_by: tuple[type[BaseException], ...], resume_run_id: str | None) -> Tracker:
+    """The run's tracker: an MLflow run in ``tracking.uri`` (``tracking.enabled``), else a no-op one.
+
+    ``resume_run_id`` (the MLflow run of an interrupted checkpoint) is continued rather than a new run opened.
+    """
     tr = resolved["tracking"]
     if not tr["enabled"]:
         return NullTracker()
     name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
     return MLflowTracker(uri=tr["uri"], experiment=tr["experiment"], run_name=name, tags=tags,
-                         parent_run_id=parent_run_id, killed_by=killed_by)
+                         parent_run_id=parent_run_id, killed_by=killed_by, resume_run_id=resume_run_id)
 
 
 def mark_finished(rdir: Path, metrics: Mapping[str, float]) -> None:
@@ -199,9 +202,15 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, run_tags, n_params, data.sampler.horizon,
              data.sampler.step)
     log.info("run directory %s", rdir)
-    with open_tracker(resolved, run_tags, parent_run_id, killed_by) as tracker:
+    # an interrupted run of this config goes on in its MLflow run; a sweep's retry of a killed trial (extra
+    # tags) is a new Optuna trial and gets its own child run
+    previous = checkpoint_meta(rdir / CHECKPOINT)
+    resume_id = previous.get("mlflow_run_id") if previous.get("config_hash") == chash and not tags else None
+    with open_tracker(resolved, run_tags, parent_run_id, killed_by, resume_id) as tracker:
         if tracker.run_id is not None:
-            log.info("MLflow run %s in %s", tracker.run_id, resolved["tracking"]["uri"])
+            log.info("MLflow run %s in %s%s", tracker.run_id, resolved["tracking"]["uri"],
+                     " (resumed)" if tracker.run_id == resume_id else "")
+        meta["mlflow_run_id"] = tracker.run_id  # kept with every checkpoint
         tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,

@@ -142,22 +142,39 @@ class MLflowTracker:
         tags: run tags (``dataset``, ``method``, ``backbone``, ``ablation``, ``seed``, ``config_hash``, ...).
         parent_run_id: nest under this run (None: read ``WAT_MLFLOW_PARENT_RUN_ID``, if set).
         killed_by: exception types (besides ``KeyboardInterrupt``) that end the run KILLED, not FAILED.
+        resume_run_id: continue this run (set RUNNING again; its metric history goes on) if the store
+            has it in ``experiment``, e.g. the run an interrupted training checkpoint belongs to;
+            otherwise a new run is created.
     """
 
     def __init__(self, *, uri: str, experiment: str, run_name: str, tags: Mapping[str, str],
-                 parent_run_id: str | None, killed_by: tuple[type[BaseException], ...] = ()) -> None:
+                 parent_run_id: str | None, killed_by: tuple[type[BaseException], ...] = (),
+                 resume_run_id: str | None = None) -> None:
         self.uri = uri
         self.experiment = experiment
         self.run_name = run_name
         self.tags = dict(tags)
         self.parent_run_id = parent_run_id or os.environ.get(PARENT_ENV) or None
         self.killed_by = (KeyboardInterrupt, *killed_by)
+        self.resume_run_id = resume_run_id
+        self.resumed = False
         self.run_id: str | None = None
         self._client: Any = None
 
     def __enter__(self) -> MLflowTracker:
         self._client = mlflow_client(self.uri)
         exp_id = experiment_id(self._client, self.experiment)
+        if self.resume_run_id:
+            from mlflow.exceptions import MlflowException
+
+            try:
+                old = self._client.get_run(self.resume_run_id)
+            except MlflowException:  # not in this store (e.g. another tracking URI): a new run
+                old = None
+            if old is not None and old.info.experiment_id == exp_id:
+                self._client.update_run(self.resume_run_id, status="RUNNING")
+                self.run_id, self.resumed = self.resume_run_id, True
+                return self
         tags = dict(self.tags)
         if self.parent_run_id:
             tags["mlflow.parentRunId"] = self.parent_run_id
@@ -173,10 +190,14 @@ class MLflowTracker:
         self._client.set_terminated(self.run_id, status=status)
 
     def log_params(self, params: Mapping[str, Any]) -> None:
-        """Log params in batches of 100 (MLflow's per-request limit); values truncated to 6000 chars."""
+        """Log params in batches of 100 (MLflow's per-request limit); values truncated to 6000 chars.
+
+        A resumed run keeps the params it has (MLflow forbids changing one) and gets only new keys.
+        """
         from mlflow.entities import Param
 
-        items = [Param(k[:250], str(v)[:6000]) for k, v in params.items()]
+        have = self._client.get_run(self.run_id).data.params if self.resumed else {}
+        items = [Param(k[:250], str(v)[:6000]) for k, v in params.items() if k[:250] not in have]
         for i in range(0, len(items), 100):
             self._client.log_batch(self.run_id, params=items[i : i + 100])
 

@@ -61,6 +61,13 @@ def adam_with_schedule(params: Iterable[torch.nn.Parameter], *, lr: float, epoch
     return opt, torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, epochs, epochs_fix))
 
 
+def checkpoint_meta(path: Path) -> dict[str, Any]:
+    """The ``meta`` entry of a checkpoint (config hash, MLflow run id, ...), ``{}`` if there is none."""
+    if not path.exists():
+        return {}
+    return dict(torch.load(path, map_location="cpu", weights_only=False).get("meta", {}))
+
+
 def check_finite(loss: torch.Tensor, epoch: int, step: int, terms: Mapping[str, torch.Tensor] | None = None) -> None:
     """Raise :class:`NonFiniteLossError` naming the epoch, the step (and the loss terms) if ``loss`` is NaN/Inf."""
     if not torch.isfinite(loss):
@@ -235,6 +242,10 @@ class Trainer:
             if val_sampler is not None and self.val_every and (epoch + 1) % self.val_every == 0:
                 metrics.update(self.validate(model, val_sampler, seed))
             history.append({"epoch": epoch, **metrics})
+            if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:
+                # before the epoch is logged and the callbacks run (a pruner may stop the run there): a
+                # resumed run starts after the last epoch it logged, so its metric history has no repeats
+                atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
             tracker.log_metrics(metrics, step=epoch)
             done = epoch + 1 - start
             eta = (time.perf_counter() - t_run) / done * (self.epochs - epoch - 1)
@@ -246,8 +257,6 @@ class Trainer:
                      100 * metrics["sampler_share"], eta)
             for cb in callbacks or []:
                 cb(epoch, metrics)
-            if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:
-                atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
         bar.close()
         model.eval()
         return {"epochs": self.epochs, "history": history, "final": history[-1], "resumed_from": resumed}
