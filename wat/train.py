@@ -62,10 +62,13 @@ def adam_with_schedule(params: Iterable[torch.nn.Parameter], *, lr: float, epoch
 
 
 def checkpoint_meta(path: Path) -> dict[str, Any]:
-    """The ``meta`` entry of a checkpoint (config hash, MLflow run id, ...), ``{}`` if there is none."""
+    """The ``meta`` entry of a checkpoint (config hash, MLflow run id, ...), ``{}`` if there is none.
+
+    The file is memory-mapped, so its tensors are not read: :meth:`Trainer.fit` loads them when it resumes.
+    """
     if not path.exists():
         return {}
-    return dict(torch.load(path, map_location="cpu", weights_only=False).get("meta", {}))
+    return dict(torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("meta", {}))
 
 
 def check_finite(loss: torch.Tensor, epoch: int, step: int, terms: Mapping[str, torch.Tensor] | None = None) -> None:
