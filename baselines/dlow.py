@@ -34,13 +34,16 @@ the DLow paper's ``D(Yhat_i, Yhat_j)`` with ``Yhat`` the full trajectory; ``d_sc
 axis-angle units and the horizon (the squared distance sums ``H * D`` values).
 
 The stage-1 weights come from the stage-1 run's ``last.pt`` MLflow artifact (:func:`load_stage1`, called
-by the :class:`DLow` constructor with ``stage1_run_id``), never from a hand-copied path.
+by the :class:`DLow` constructor with ``stage1_run_id``), never from a hand-copied path. The config's
+``stage1_run_id: auto`` makes ``python -m wat.run method=dlow`` find (by config hash) or train that run
+first (:func:`wat.run.resolve_stage1`).
 """
 
 from __future__ import annotations
 
 import tempfile
 from collections.abc import Mapping
+from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -48,7 +51,7 @@ from torch import Tensor, nn
 from wat import losses
 from wat.models.backbones.rnn import MLP, RNNBackbone
 from wat.models.predictor import Predictor
-from wat.train import CHECKPOINT
+from wat.train import CHECKPOINT, load_checkpoint
 from wat.types import MotionBatch
 
 VAE_TERMS: tuple[str, ...] = ("rec", "v", "kl")
@@ -207,7 +210,7 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
             path = client.download_artifacts(run_id, CHECKPOINT, dst)
         except Exception as exc:  # MLflow raises several types for a missing artifact
             raise ValueError(f"run {run_id} in {tracking_uri} has no 'last.pt' artifact (unfinished run?)") from exc
-        checkpoint = torch.load(path, map_location="cpu", weights_only=False)
+        checkpoint = load_checkpoint(Path(path))
     return checkpoint["model"]
 
 
@@ -231,7 +234,8 @@ class DLow(Predictor):
         Args:
             vae: the stage-1 model, built from the stage-1 config (``conf/method/dlow_vae.yaml``); its
                 weights are replaced by those of ``stage1_run_id``.
-            stage1_run_id: MLflow run id of the finished ``dlow_vae`` run (mandatory, no default).
+            stage1_run_id: MLflow run id of the finished ``dlow_vae`` run (``auto`` in the config is resolved
+                to one by :func:`wat.run.resolve_stage1` before the model is built).
             tracking_uri: MLflow URI holding that run (the config passes the store ``wat.run`` logs to).
             k: number of codes ``K`` per (history, label), fixed (DLow ``nk``: 10, WAT's samples per label).
             nh_rnn: hidden size of the mapping network's history GRU (DLow 128).
@@ -244,9 +248,10 @@ class DLow(Predictor):
                 ``vae`` (a stage-1 run trained with other sizes: repeat its overrides under ``method.stage1``).
         """
         super().__init__()
-        if not stage1_run_id or stage1_run_id == "???":
-            raise ValueError("DLow needs method.model.stage1_run_id: the MLflow run id of a finished "
-                             "method=dlow_vae run (see conf/method/dlow.yaml)")
+        if not stage1_run_id or stage1_run_id in ("???", "auto"):
+            raise ValueError(f"DLow needs method.model.stage1_run_id: the MLflow run id of a finished method=dlow_vae "
+                             f"run (got {stage1_run_id!r}; python -m wat.run resolves 'auto' to the dlow_vae run of "
+                             "the same config, see conf/method/dlow.yaml)")
         if k < 2:
             raise ValueError(f"DLow needs k >= 2 codes (its diversity term compares pairs), got {k}")
         self.weights = losses.check_weights("DLow", weights, DLOW_TERMS)

@@ -31,6 +31,7 @@ from wat.data.loading import horizon_of, load_split
 from wat.evaluate import draw_histories, gt_futures
 from wat.metrics import ade_dtw, stop_lengths
 from wat.rng import torch_global_seed
+from wat.train import load_checkpoint
 
 CANDIDATES = tuple(s for s in STOP_STRATEGIES if s != "learned_head")
 """The strategies that are functions of the motion (the learned head needs the model's stop probabilities)."""
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     register_resolvers()
-    ck = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
+    ck = load_checkpoint(a.checkpoint)
     cfg = OmegaConf.create(ck["meta"]["config"])
     data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
     train = load_split(data_cfg, cfg.paths.data_dir, "train", with_transitions=False)

@@ -3,8 +3,8 @@
 A missing cell's selector names its (dataset, method, backbone, ablation); the rest of the command
 comes from the runs that do exist: the Hydra overrides they were launched with (tag ``overrides``,
 the most common one, identity keys removed) and the training seeds they cover. A group with only
-some of those seeds gets a command for the others. DLow's second stage names the MLflow run id of
-its first stage when one exists, else the two commands in order.
+some of those seeds gets a command for the others. DLow needs no extra command: ``method=dlow``
+finds or trains its first stage itself (``method.model.stage1_run_id: auto``).
 """
 
 from __future__ import annotations
@@ -35,35 +35,16 @@ def _seeds(runs: pd.DataFrame) -> list[str]:
     return sorted({str(s) for s in runs["tags.seed"].dropna()}, key=lambda s: (len(s), s))
 
 
-def _command(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str], extra: Sequence[str] = ()) -> str:
+def _command(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str]) -> str:
     parts = ["python -m wat.run"] + (["-m"] if len(seeds) > 1 else [])
-    parts += [f"{k}={sel[k]}" for k in GROUP if k in sel] + list(extra) + list(base)
+    parts += [f"{k}={sel[k]}" for k in GROUP if k in sel] + list(base)
     parts.append(f"seed={','.join(seeds)}")
     return " ".join(parts)
 
 
-def _stage1(runs: pd.DataFrame, dataset: str | None, seed: str) -> str | None:
-    sel = {"method": "dlow_vae", "seed": seed, **({} if dataset is None else {"dataset": dataset})}
-    hit = select_runs(runs, sel)
-    if hit.empty:
-        return None
-    hit = hit.sort_values("start_time")
-    return None if hit.empty else str(hit["run_id"].iloc[-1])
-
-
-def commands_for(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str], runs: pd.DataFrame) -> list[str]:
-    """Commands producing the runs of ``sel`` for ``seeds``."""
-    if sel.get("method") != "dlow":
-        return [_command(sel, seeds, base)]
-    out = []
-    for s in seeds:
-        rid = _stage1(runs, sel.get("dataset"), s)
-        if rid is None:
-            vae = {**sel, "method": "dlow_vae"}
-            out.append(_command(vae, [s], base))
-            rid = "<MLflow run id of the dlow_vae run above>"
-        out.append(_command(sel, [s], base, [f"method.model.stage1_run_id={rid}"]))
-    return out
+def commands_for(sel: Mapping[str, str], seeds: Sequence[str], base: Sequence[str]) -> list[str]:
+    """Commands producing the runs of ``sel`` for ``seeds`` (one ``-m`` command for several seeds)."""
+    return [_command(sel, seeds, base)]
 
 
 def missing_commands(tables: Sequence[Table], runs: pd.DataFrame) -> list[str]:
@@ -74,5 +55,5 @@ def missing_commands(tables: Sequence[Table], runs: pd.DataFrame) -> list[str]:
         have = {str(s) for s in select_runs(runs, sel)["tags.seed"]} if not runs.empty else set()
         lack = [s for s in seeds if s not in have]
         if lack:
-            out += commands_for(sel, lack, base, runs)
+            out += commands_for(sel, lack, base)
     return out

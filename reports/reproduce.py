@@ -1,9 +1,10 @@
 """``python -m reports.reproduce [--scale smoke|default|paper] [overrides...]``: one command for all tables.
 
 Derives from the table specs every (dataset, method, backbone, ablation) group that Tables 2-6
-need on the scale's datasets (plus the runs those need first: DLow's stage 1), runs each for the
-scale's training seeds with ``wat.run.run`` (a finished run is skipped by its config hash, an
-interrupted one resumes), all nested under one MLflow parent run in the scale's experiment, then
+need on the scale's datasets, runs each for the scale's training seeds with ``wat.run.execute`` (a
+finished run is not retrained, and is copied into the scale's experiment if it finished elsewhere;
+an interrupted one resumes; DLow trains its first stage itself), all nested under one MLflow parent
+run in the scale's experiment, then
 builds every table and figure like ``python -m reports.build``. Scales live in
 ``reports/reproduce.yaml``; extra Hydra overrides apply to every run. Prints progress with an ETA
 and writes ``timings.csv`` (seconds per run) next to the tables.
@@ -36,12 +37,10 @@ PLAN = Path(__file__).with_name("reproduce.yaml")
 
 @dataclass
 class Job:
-    """One training run: its group selector, seed, and (if any) the job whose run id it needs."""
+    """One training run: its group selector and seed, and what became of it."""
 
     select: dict[str, str]
     seed: int
-    needs: Job | None = None
-    needs_override: str | None = None
     run_id: str | None = None
     seconds: float = 0.0
     status: str = "pending"
@@ -59,41 +58,12 @@ def load_plan(path: str | Path | None = None) -> dict[str, Any]:
 
 
 def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> list[Job]:
-    """The runs of ``scale``, dependencies first, in table order (each group once per seed)."""
+    """The runs of ``scale`` in table order (each group once per seed)."""
     if scale not in plan["scales"]:
         raise SpecError(f"unknown scale {scale!r}; reports/reproduce.yaml defines {list(plan['scales'])}")
     sc = plan["scales"][scale]
     groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, plan["tables"]))
-    jobs: list[Job] = []
-    for seed in sc["seeds"]:
-        made: dict[tuple[tuple[str, str], ...], Job] = {}
-        for g in groups:
-            req = (plan.get("requires") or {}).get(g.get("method"))
-            dep = None
-            if req is not None:
-                dg = {**g, "method": req["method"]}
-                key = tuple(sorted(dg.items()))
-                if key not in made:
-                    made[key] = Job(dg, int(seed))
-                    jobs.append(made[key])
-                dep = made[key]
-            key = tuple(sorted(g.items()))
-            if key not in made:
-                made[key] = Job(g, int(seed), needs=dep, needs_override=None if req is None else req["run_id_override"])
-                jobs.append(made[key])
-    return jobs
-
-
-def _finished_run_id(uri: str, experiment: str, chash: str) -> str | None:
-    from wat.tracking import mlflow_client
-
-    client = mlflow_client(uri)
-    exp = client.get_experiment_by_name(experiment)
-    if exp is None:
-        return None
-    hits = client.search_runs([exp.experiment_id], f"tags.config_hash = '{chash}' and attributes.status = 'FINISHED'",
-                              order_by=["attributes.start_time DESC"], max_results=1)
-    return hits[0].info.run_id if hits else None
+    return [Job(dict(g), int(seed)) for seed in sc["seeds"] for g in groups]
 
 
 def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[str, str]:
@@ -101,7 +71,7 @@ def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[
     from omegaconf import OmegaConf
 
     from wat.config import compose_config
-    from wat.run import prepare, run
+    from wat.run import execute as execute_run
     from wat.tracking import experiment_id, mlflow_client, tracking_uri
 
     probe = compose_config([*base, f"tracking.experiment={experiment}"])
@@ -110,24 +80,17 @@ def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[
     client = mlflow_client(uri)
     parent = client.create_run(experiment_id(client, experiment), run_name=f"reproduce {experiment}",
                                tags={"kind": "reproduce", "overrides": " ".join(base)[:5000]}).info.run_id
-    t0, trained = time.time(), []
+    t0, trained, status = time.time(), [], None
     try:
         for i, job in enumerate(jobs):
-            if job.needs is not None and job.needs.run_id is None:
-                job.status = f"skipped ({job.needs.describe()} did not finish)"
-                log.error("[%d/%d] %s: %s", i + 1, len(jobs), job.describe(), job.status)
-                continue
             ov = [f"{k}={v}" for k, v in job.select.items()] + [f"seed={job.seed}", f"tracking.experiment={experiment}",
                                                                 *base]
-            if job.needs is not None:
-                ov.append(f"{job.needs_override}={job.needs.run_id}")
             job.overrides = ov
             start = time.time()
             try:
-                cfg = compose_config(ov)
-                run(cfg, tags={"overrides": " ".join(ov)}, parent_run_id=parent)
-                job.run_id = _finished_run_id(uri, experiment, prepare(cfg)[2])
-                job.status = "finished" if job.run_id else "finished (not in the MLflow store)"
+                job.run_id = execute_run(compose_config(ov), tags={"overrides": " ".join(ov)},
+                                         parent_run_id=parent).run_id
+                job.status = "finished"
             except Exception as exc:  # one failing run must not stop the others
                 job.status = f"failed: {type(exc).__name__}: {exc}"
             job.seconds = time.time() - start
@@ -137,9 +100,12 @@ def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[
             eta = (sum(trained) / len(trained) * left) if trained else 0.0
             log.info("[%d/%d] %s: %s in %.0f s (elapsed %.1f min, ETA %.1f min)", i + 1, len(jobs), job.describe(),
                      job.status, job.seconds, (time.time() - t0) / 60, eta / 60)
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
     finally:
-        failed = any(j.status.startswith(("failed", "skipped")) for j in jobs)
-        client.set_terminated(parent, status="FAILED" if failed else "FINISHED")
+        failed = any(j.status.startswith("failed") for j in jobs)
+        client.set_terminated(parent, status=status or ("FAILED" if failed else "FINISHED"))
     return uri, parent
 
 
@@ -166,10 +132,17 @@ def main(argv: Sequence[str] | None = None) -> int:
              len(jobs), ", ".join(sc["datasets"]), sc["seeds"], experiment)
     if args.dry_run:
         for j in jobs:
-            print(j.describe() + ("" if j.needs is None else f"  (after {j.needs.describe()})"))
+            print(j.describe())
         return 0
     start = time.time()
-    uri, _ = execute(jobs, base, experiment)
+    from wat.tracking import sigterm_as_interrupt
+
+    try:
+        with sigterm_as_interrupt():  # a killed reproduction ends its runs and its parent KILLED
+            uri, _ = execute(jobs, base, experiment)
+    except KeyboardInterrupt:
+        log.error("interrupted: the same command resumes (finished runs are kept, the interrupted one resumes)")
+        return 130
     runs, dropped = one_per_seed(load_runs(uri, experiment))
     for line in dropped:
         log.warning("%s", line)

@@ -2,8 +2,6 @@
 # reports/tables.yaml on the scale's datasets), then every table and figure.
 tables: [table1, table2, table3, table4, table5, table6]
 experiment: "reproduce-{scale}"   # MLflow experiment of the scale's runs (kept apart from ad-hoc runs)
-requires:                         # runs that need another run first: its method, and the override naming its run id
-  dlow: {method: dlow_vae, run_id_override: method.model.stage1_run_id}
 # Every scale trains on the whole training split (dataset.val=null), as the paper's tables do: nothing
 # is selected here, so no validation split is held out.
 scales:

@@ -73,6 +73,11 @@ def param_paths(spec: Spec, cfg: DictConfig, choices: Mapping[str, str]) -> dict
     return out
 
 
+TRIAL_ONLY = ("eval.test=false",)
+"""Overrides every trial runs with, kept out of its recorded overrides and overlays: a trial is evaluated
+on the validation split only; the study tests the trials it selected once, at its end, from their checkpoints."""
+
+
 def trial_overrides(spec: Spec, cli: Sequence[str], params: Mapping[str, Any],
                     compose_fn: Callable[[Sequence[str]], tuple[DictConfig, dict[str, str]]] = compose) -> list[str]:
     """Every override of one trial: the spec's, the command line's, then one per parameter.

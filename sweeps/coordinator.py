@@ -25,7 +25,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from sweeps.compose import check_cli, compose, enqueued_params, one_line, param_paths
+from sweeps.compose import TRIAL_ONLY, check_cli, compose, enqueued_params, one_line, param_paths
 from sweeps.spec import Spec, SweepError, load_spec
 from wat.config import CONF_DIR
 
@@ -89,8 +89,13 @@ def run_workers(ctx: Any, n: int) -> bool:
     try:
         for p in procs:
             p.join()
-    except KeyboardInterrupt:  # the workers got the same SIGINT: let them mark their trials
+    except KeyboardInterrupt as exc:  # Ctrl-C reached the workers too; SIGTERM is passed on to them
+        from wat.tracking import Terminated
+
         for p in procs:
+            if isinstance(exc, Terminated) and p.is_alive():
+                p.terminate()
+        for p in procs:  # let them mark their trials interrupted
             p.join(timeout=60)
         raise
     bad = [f"{p.name} (exit {p.exitcode})" for p in procs if p.exitcode != 0]
@@ -117,6 +122,8 @@ def sweep(opts: argparse.Namespace) -> int:
     from sweeps.export import plots, ranked_best, summary_md, write_overlays
     from sweeps.mlflow_runs import close_parent, open_parent, record_trial
     from wat.config import config_hash
+    from wat.data.dataset import DataError
+    from wat.run import check_eval
     from wat.tracking import experiment_id, mlflow_client, tracking_uri
 
     spec: Spec = load_spec(opts.study)
@@ -138,6 +145,10 @@ def sweep(opts: argparse.Namespace) -> int:
         resolved = OmegaConf.to_container(cfg, resolve=True)
     except Exception as exc:
         raise SweepError(f"the composed config does not resolve: {one_line(exc)}") from None
+    try:  # what every trial runs with: validation only (TRIAL_ONLY), so the validation split must exist
+        check_eval(OmegaConf.to_container(compose([*base, *TRIAL_ONLY])[0].eval, resolve=True), resolved["dataset"])
+    except DataError as exc:
+        raise SweepError(f"trials select on the validation split: {exc}") from None
     out_root = str(Path(resolved["paths"]["output_dir"]).expanduser().resolve())
     study_dir = Path(out_root) / "sweeps" / name
     study_dir.mkdir(parents=True, exist_ok=True)
@@ -167,7 +178,7 @@ def sweep(opts: argparse.Namespace) -> int:
                             metrics={}, tags={"interrupted": reason},
                             created_tags={"note": "its worker died before a training run was opened"})
 
-    status, ok = "FINISHED", True
+    status, ok, tested = "FINISHED", True, {}
     try:
         st.fail_stale(study, storage, fail_running=opts.fail_running, on_fail=failed_in_mlflow)
         counts = st.top_up(study, n_trials, enqueue)
@@ -181,6 +192,11 @@ def sweep(opts: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             ok = run_workers(ctx, ctx.workers)
             log.info("workers done in %.1f s", time.perf_counter() - t0)
+        selected = ranked_best(optuna.load_study(study_name=name, storage=storage), spec)
+        try:  # the test split, once, for the selected trial(s) only
+            tested = st.test_selected(study, spec, selected, client, parent, study_dir)
+        except DataError as exc:
+            raise SweepError(f"testing the selected trials: {exc}") from None
     except KeyboardInterrupt:
         status = "KILLED"
         log.error("interrupted: re-run the same command to resume the study")
@@ -195,7 +211,7 @@ def sweep(opts: argparse.Namespace) -> int:
         summary = study_dir / "summary.md"
         summary.write_text(summary_md(study, spec, name=name, storage=shown_url,
                                       command=_command(opts, n_trials, workers), overlays=overlays,
-                                      plot_files=plot_files))
+                                      plot_files=plot_files, tested=tested))
         trials = study.get_trials(deepcopy=False)
         by_state = {s.name: sum(t.state == s for t in trials) for s in TrialState}
         best = ranked_best(study, spec)
@@ -226,8 +242,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+    from wat.tracking import sigterm_as_interrupt
+
     try:
-        return sweep(parse_args(argv))
+        with sigterm_as_interrupt():  # SIGTERM is handled as Ctrl-C: trials and the parent run end KILLED
+            return sweep(parse_args(argv))
     except SweepError as exc:
         log.error("%s", exc)
         return 1

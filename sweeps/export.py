@@ -184,9 +184,15 @@ def _cell(v: Any) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+TEST_COLUMNS = ("acc", "fid_tr", "fid_te", "div", "div_w", "ade", "ade_w")
+"""Test-split metrics the summary shows for the selected trials (all of them are on the parent run)."""
+
+
 def summary_md(study: optuna.Study, spec: Spec, *, name: str, storage: str, command: str,
-               overlays: Mapping[str, Path], plot_files: Mapping[str, str]) -> str:
-    """A short Markdown report: trials by state, best values and parameters, how to reproduce."""
+               overlays: Mapping[str, Path], plot_files: Mapping[str, str],
+               tested: Mapping[int, Mapping[str, float]] | None = None) -> str:
+    """A short Markdown report: trials by state, best values and parameters, the selected trials' test
+    metrics (``tested``: trial number -> test-split metrics), how to reproduce."""
     trials = study.get_trials(deepcopy=False)
     counts = {s.name: sum(t.state == s for t in trials) for s in TrialState}
     interrupted = sum("interrupted" in t.user_attrs for t in trials)
@@ -204,10 +210,18 @@ def summary_md(study: optuna.Study, spec: Spec, *, name: str, storage: str, comm
         lines += [f"## {title}", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join([str(t.number), *map(_cell, t.values), *(_cell(t.params.get(p)) for p in pnames)])
                   + " |" for t in best]
+        if tested:
+            cols = [c for c in TEST_COLUMNS if any(c in m for m in tested.values())]
+            lines += ["", "Test split (evaluated once, for the selected trial(s) only, after the selection on the "
+                      "validation split; the parent run holds every test metric as `test_<metric>`, step = trial):",
+                      "", "| trial | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
+            lines += ["| " + " | ".join([str(n), *(_cell(m.get(c, "")) for c in cols)]) + " |"
+                      for n, m in sorted(tested.items())]
         lines += ["", "Reproduce (the overlay holds the trial's overrides):", ""]
         lines += [f"- `python -m wat.run +sweep={k}` (`{v}`)" for k, v in overlays.items()]
-        lines += ["", "In the same output folder the run is found finished and its metrics are returned; "
-                  "add `paths.output_dir=<new folder>` to train it again.", ""]
+        lines += ["", "This trains the configuration again as a normal run (validation split held out, unless "
+                  "`dataset.val=null`) and evaluates it on the test split; the trials themselves ran with "
+                  "`eval.test=false`.", ""]
     else:
         lines += ["No trial completed: no overlay was written.", ""]
     lines += ["## All trials", "", "| trial | state | " + " | ".join([*[o.metric for o in spec.objectives], *pnames])

@@ -181,7 +181,10 @@ def _objective(raw: Any, where: str) -> Objective:
     raw = _mapping(raw, where)
     _check_keys(raw, ("metric", "direction"), where)
     if not isinstance(raw["metric"], str) or not raw["metric"]:
-        raise SweepError(f"{where}.metric must be a metric name (e.g. acc, fid_te), got {raw['metric']!r}")
+        raise SweepError(f"{where}.metric must be a metric name (e.g. val_acc, val_fid_te), got {raw['metric']!r}")
+    if not raw["metric"].startswith("val_"):  # trials never see the test split (their runs skip it)
+        raise SweepError(f"{where}.metric {raw['metric']!r}: a study selects on the validation split; use a val_* "
+                         f"metric (e.g. val_{raw['metric']})")
     if raw["direction"] not in DIRECTIONS:
         raise SweepError(f"{where}.direction must be maximize or minimize, got {raw['direction']!r}")
     return Objective(raw["metric"], raw["direction"])

@@ -36,7 +36,7 @@ from optuna.distributions import BaseDistribution, CategoricalDistribution, Floa
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, Trial, TrialState
 
-from sweeps.compose import compose, trial_overrides
+from sweeps.compose import TRIAL_ONLY, compose, trial_overrides
 from sweeps.mlflow_runs import record_trial
 from sweeps.optuna_sampler import make_optuna_sampler
 from sweeps.spec import Spec, SweepError, make_pruner
@@ -320,7 +320,7 @@ def run_trial(ctx: Context, study: optuna.Study, trial: Trial, client: Any) -> T
         wait_for_twins(study, trial, params)
         overrides = trial_overrides(spec, ctx.cli, params)
         trial.set_user_attr("overrides", overrides)
-        cfg, _ = compose(overrides)
+        cfg, _ = compose([*overrides, *TRIAL_ONLY])
         metrics = run(cfg, [pruning_callback(spec, trial)], tags={"kind": "trial", "study": ctx.study,
                                                                     "trial": str(number)},
                       parent_run_id=ctx.parent_run_id, killed_by=(optuna.TrialPruned,))
@@ -364,6 +364,46 @@ def run_trial(ctx: Context, study: optuna.Study, trial: Trial, client: Any) -> T
     return state
 
 
+def test_selected(study: optuna.Study, spec: Spec, trials: Sequence[FrozenTrial], client: Any,
+                  parent_run_id: str | None, out_dir: Any) -> dict[int, dict[str, float]]:
+    """Evaluate the selected ``trials`` on the test split, once each; returns ``{trial number: test metrics}``.
+
+    The selection (best trial, or the Pareto front) is made on validation metrics only; the test split
+    is then evaluated for those trials alone, from the checkpoints their runs left
+    (:func:`wat.run.evaluate_finished`), and never feeds back into the study. The scores are kept as
+    the study user attribute ``test_trial_<n>`` (a resumed study does not test a trial again) and
+    logged on the study's parent run as ``test_<metric>`` at step ``<n>``, with the figure samples as
+    the artifact ``trial_<n>/eval_samples.npz``.
+    """
+    from mlflow.entities import Metric, RunTag
+
+    from wat.run import SAMPLES, evaluate_finished
+
+    out: dict[int, dict[str, float]] = {}
+    for t in trials:
+        key = f"test_trial_{t.number}"
+        if key in study.user_attrs:
+            out[t.number] = dict(study.user_attrs[key])
+            continue
+        log.info("trial %d: evaluating the test split (selected on the validation split)", t.number)
+        cfg, _ = compose([*t.user_attrs["overrides"], *TRIAL_ONLY])
+        samples = out_dir / f"trial_{t.number}_{SAMPLES}"
+        scores = {k: float(v) for k, v in evaluate_finished(cfg, samples).items()}
+        study.set_user_attr(key, scores)
+        out[t.number] = scores
+        if client is not None:
+            ts = int(time.time() * 1000)
+            items = [Metric(f"test_{k}", v, ts, t.number) for k, v in scores.items() if math.isfinite(v)]
+            for i in range(0, len(items), 1000):
+                client.log_batch(parent_run_id, metrics=items[i : i + 1000])
+            client.log_batch(parent_run_id, tags=[RunTag("tested_trials", ",".join(map(str, sorted(out))))])
+            client.log_artifact(parent_run_id, str(samples), f"trial_{t.number}")
+        shown = ", ".join(f"{o.metric[4:]} {scores[o.metric[4:]]:.4g}" for o in spec.objectives
+                          if o.metric[4:] in scores)
+        log.info("trial %d on the test split: %s", t.number, shown)
+    return out
+
+
 def work(ctx: Context) -> int:
     """Claim and run trials until none is WAITING; returns how many this process ran."""
     storage = open_storage(ctx.storage)
@@ -392,7 +432,10 @@ def worker_main(ctx: Context, threads: int, level: int) -> None:
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
     except ImportError:  # pragma: no cover - numba is a dependency
         pass
+    from wat.tracking import sigterm_as_interrupt
+
     try:
-        work(ctx)
+        with sigterm_as_interrupt():  # the coordinator forwards SIGTERM: the trial is marked interrupted
+            work(ctx)
     except KeyboardInterrupt:
         raise SystemExit(130) from None

@@ -18,7 +18,6 @@ from conftest import compose_cfg, resolved
 from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig
-from omegaconf.errors import MissingMandatoryValue
 
 import baselines.dlow as dlow_module
 from baselines.act2mot import (
@@ -287,8 +286,9 @@ def test_dlow_loss_terms_by_hand() -> None:
 
 def test_dlow_needs_a_stage1_run_id() -> None:
     cfg = compose_cfg(["method=dlow", *TINY_RNN])
-    with pytest.raises((InstantiationException, MissingMandatoryValue), match="stage1_run_id"):
-        instantiate(cfg.method.model)  # `???` in conf/method/dlow.yaml
+    assert cfg.method.model.stage1_run_id == "auto"  # resolved by wat.run.resolve_stage1, never by the model
+    with pytest.raises(InstantiationException, match="stage1_run_id.*'auto'"):
+        instantiate(cfg.method.model)
     with pytest.raises(InstantiationException, match="stage1_run_id"):
         instantiate(cfg.method.model, stage1_run_id="")
 
@@ -305,7 +305,7 @@ def test_dlow_loads_stage1_from_mlflow(tmp_path: Path) -> None:
     torch.manual_seed(3)
     stage1 = instantiate(cfg.method.stage1.model).state_dict()
     ckpt = tmp_path / "last.pt"
-    torch.save({"model": stage1, "epoch": 1}, ckpt)
+    torch.save({"model": stage1, "epoch": 1, "meta": {}}, ckpt)
     good = client.create_run(exp, tags={"method": "dlow_vae"}).info.run_id
     client.log_artifact(good, str(ckpt))
     wrong = client.create_run(exp, tags={"method": "wat"}).info.run_id

@@ -69,7 +69,8 @@ BEFORE_ANY_WORK = {  # overrides -> what the one line must say
     "method": (["method=nope"], ("method=nope", "act2mot", "dlow_vae", "wat")),
     "dataset": (["dataset=nope"], ("dataset=nope", "synthetic_grab")),
     "key": (["trainer.nope=1"], ("trainer.nope: no such key", "epochs_fix", "+trainer.nope=1")),
-    "mandatory": (["method=dlow"], ("method.model.stage1_run_id", "mandatory")),
+    "mandatory": (["trainer.lr=???"], ("trainer.lr", "mandatory", "trainer.lr=<value>")),
+    "test_off": (["eval.test=false"], ("eval.test=false", "eval.validation=true")),
     "npz": (["dataset.synthetic=null", 'dataset.file="TMP/bad_{split}.npz"'], ("bad_train.npz", "not a readable .npz")),
 }
 
@@ -89,15 +90,32 @@ def test_foreign_checkpoint_in_the_run_directory(tmp_path: Path, data_dir: Path)
     _, _, chash = prepare(compose_cfg(args))
     last = run_dir_for(compose_cfg(args), str(tmp_path / "out"), chash) / CHECKPOINT
     last.parent.mkdir(parents=True)
-    torch.save({"meta": {"config_hash": "0123456789ab"}}, last)
-    line = _fails_with(_cli(args, tmp_path), tmp_path, (str(last), "belongs to another config"), only=False)
-    assert "delete it" in line and _statuses(tmp_path / "mlflow.db") == ["FAILED"]
+    torch.save({"model": {}, "meta": {"config_hash": "0123456789ab"}}, last)
+    line = _fails_with(_cli(args, tmp_path), tmp_path, (str(last), "belongs to another config"), only=True)
+    assert "delete it" in line and _statuses(tmp_path / "mlflow.db") == []  # found before any work
+
+
+@pytest.mark.parametrize("content", [b"truncated", None])
+def test_unreadable_checkpoint_in_the_run_directory(tmp_path: Path, data_dir: Path, content: bytes | None) -> None:
+    """A corrupt file, or a torch file that is not a checkpoint of ours: one line naming it, before any work."""
+    args = _args(tmp_path, data_dir, [])
+    _, _, chash = prepare(compose_cfg(args))
+    last = run_dir_for(compose_cfg(args), str(tmp_path / "out"), chash) / CHECKPOINT
+    last.parent.mkdir(parents=True)
+    if content is None:
+        torch.save([1, 2, 3], last)
+    else:
+        last.write_bytes(content)
+    want = "not a readable checkpoint" if content else "not a checkpoint of wat.train"
+    line = _fails_with(_cli(args, tmp_path), tmp_path, (str(last), want, "delete it"), only=True)
+    assert "\n" not in line and _statuses(tmp_path / "mlflow.db") == []
 
 
 def test_missing_official_classifier_folder(tmp_path: Path, data_dir: Path) -> None:
     # tracking=none: a new sqlite store costs seconds, and the test above already checks the FAILED run
     p = _cli(_args(tmp_path, data_dir, ["tracking=none", f"dataset.official_classifier={tmp_path / 'nope'}"]), tmp_path)
     _fails_with(p, tmp_path, (str(tmp_path / "nope"), "dataset.official_classifier"), only=False)
+    assert not (tmp_path / "out" / "runs").exists()  # found before training, not after
 
 
 def test_epochs_below_epochs_fix_is_clamped_with_a_warning(tmp_path: Path, data_dir: Path) -> None:
@@ -123,10 +141,17 @@ def test_trainer_names_the_bad_field(field: str, value: object) -> None:
         Trainer(**_trainer_kw(**{field: value}))
 
 
-def test_trainer_clamps_epochs_fix(caplog: pytest.LogCaptureFixture) -> None:
-    with caplog.at_level(logging.WARNING, logger="wat.train"):
-        t = Trainer(**_trainer_kw(epochs=3, epochs_fix=10))
-    assert (t.epochs, t.epochs_fix) == (3, 3) and "clamped to 3" in caplog.text
+def test_trainer_refuses_epochs_fix_above_epochs() -> None:
+    with pytest.raises(DataError, match=r"^trainer\.epochs_fix must be <= trainer\.epochs \(3\), got 10$"):
+        Trainer(**_trainer_kw(epochs=3, epochs_fix=10))
+
+
+def test_prepare_clamps_epochs_fix_before_hashing(caplog: pytest.LogCaptureFixture) -> None:
+    """The clamped value is the one the run's params, config hash and run directory carry."""
+    with caplog.at_level(logging.WARNING, logger="wat.run"):
+        _, resolved, chash = prepare(compose_cfg(["trainer.epochs=3"]))  # epochs_fix: 10 in trainer/default
+    assert resolved["trainer"]["epochs_fix"] == 3 and "clamped to 3" in caplog.text
+    assert chash == prepare(compose_cfg(["trainer.epochs=3", "trainer.epochs_fix=3"]))[2]
 
 
 @pytest.mark.parametrize(("field", "value"), [("k", 1), ("histories_per_action", 0), ("batch_histories", 0),
@@ -134,7 +159,8 @@ def test_trainer_clamps_epochs_fix(caplog: pytest.LogCaptureFixture) -> None:
                                               ("figure_samples", 0)])
 def test_check_eval_names_the_bad_field(field: str, value: object) -> None:
     good = {"k": 3, "histories_per_action": 2, "seeds": [26], "batch_histories": 2, "dtw_backend": "exact",
-            "chain_steps": 2, "chain_histories_per_action": 1, "fid_mode": "paper", "figure_samples": 2}
+            "chain_steps": 2, "chain_histories_per_action": 1, "fid_mode": "paper", "figure_samples": 2,
+            "validation": False, "test": True}
     check_eval(good)
     with pytest.raises(DataError, match=rf"^eval\.{field} must be "):
         check_eval({**good, field: value})

@@ -13,11 +13,13 @@ import numpy as np
 import pandas as pd
 import pytest
 import yaml
+from conftest import mlflow_runs
 
 from reports.aggregate import aggregate, describe_over
 from reports.build import build_all, main, write_outputs
 from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
+from reports.reproduce import load_plan
 from reports.runs import load_runs, one_per_seed
 from reports.tables import SpecError, build_table, load_specs
 
@@ -322,21 +324,11 @@ def test_missing_commands_reproduce_the_fixture_settings(store: tuple[str, pd.Da
     # a group that lacks one training seed gets a command for that seed only
     assert ("python -m wat.run dataset=synthetic method=wat backbone=transformer ablation=no_padding trainer=debug "
             "eval=quick tracking.experiment=fixture seed=1") in cmds
-    # DLow on GRAB-like: no stage-1 run there, so both commands, in order, per seed
-    i = cmds.index("python -m wat.run dataset=synthetic_grab method=dlow_vae backbone=rnn ablation=both "
-                   "trainer=debug eval=quick tracking.experiment=fixture seed=0")
-    assert cmds[i + 1].endswith("method.model.stage1_run_id=<MLflow run id of the dlow_vae run above> trainer=debug "
-                                "eval=quick tracking.experiment=fixture seed=0")
+    # DLow: one command; its first stage is found or trained by the run itself (stage1_run_id: auto)
+    assert ("python -m wat.run -m dataset=synthetic_grab method=dlow backbone=rnn ablation=both trainer=debug "
+            "eval=quick tracking.experiment=fixture seed=0,1") in cmds
+    assert not any("stage1_run_id" in c or "method=dlow_vae" in c for c in cmds)
     assert not any("dataset=synthetic_grab" in c and "gt_transi" in c for c in cmds)
-
-
-def test_dlow_command_names_an_existing_stage1_run(specs: dict, store: tuple[str, pd.DataFrame]) -> None:
-    _, runs = store
-    no_dlow = runs[runs["tags.method"] != "dlow"]
-    cmds = missing_commands(build_all(specs, no_dlow, ["synthetic"], "eval", 0, ["table2"]), no_dlow)
-    stage1 = _group(runs, dataset="synthetic", method="dlow_vae", seed="1")["run_id"].item()
-    assert any(c.startswith("python -m wat.run dataset=synthetic method=dlow ") and
-               f"method.model.stage1_run_id={stage1}" in c and c.endswith("seed=1") for c in cmds)
 
 
 def test_bad_specs_fail_with_one_clear_error(store: tuple[str, pd.DataFrame], specs: dict) -> None:
@@ -413,11 +405,25 @@ def test_build_cli_writes_everything_or_nothing(store: tuple[str, pd.DataFrame],
 def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     env = {**os.environ, "WAT_OUTPUT_DIR": str(tmp_path / "out"), "WAT_DATA_DIR": str(tmp_path / "data")}
     env.pop("MLFLOW_TRACKING_URI", None)
+    # one of the scale's runs made by hand first, in the default experiment: reproduce must not retrain it
+    # but copy its record into the scale's experiment, so its table cell is filled
+    plan = load_plan()
+    by_hand = subprocess.run([sys.executable, "-m", "wat.run", *plan["scales"]["smoke"]["overrides"]], cwd=tmp_path,
+                             env=env, capture_output=True, text=True, timeout=600)
+    assert by_hand.returncode == 0, by_hand.stderr[-3000:]
     cmd = [sys.executable, "-m", "reports.reproduce", "--scale", "smoke", "--out", str(tmp_path / "rep")]
     res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     timings = pd.read_csv(tmp_path / "rep" / "timings.csv")
-    assert len(timings) == 14 and (timings["status"] == "finished").all()
+    assert len(timings) == 13 and (timings["status"] == "finished").all()
+    assert timings.set_index("run")["seconds"]["synthetic/wat-rnn/both seed 0"] < 5  # not retrained
+    (ad_hoc,) = mlflow_runs(tmp_path / "out" / "mlflow.db")["run_id"]  # experiment "wat"
+    rep = mlflow_runs(tmp_path / "out" / "mlflow.db", "reproduce-smoke")
+    copy = rep[rep["tags.copied_from_run_id"] == ad_hoc]
+    assert len(copy) == 1 and copy["tags.method"].item() == "wat" and copy["status"].item() == "FINISHED"
+    parent = rep[rep["tags.kind"] == "reproduce"]["run_id"].item()
+    assert (rep[rep["tags.kind"] != "reproduce"]["tags.mlflow.parentRunId"] == parent).all()
+    assert sorted(rep["tags.method"].dropna().unique()) == ["act2mot", "actor", "dlow", "dlow_vae", "wat"]
     t2 = (tmp_path / "rep" / "table2.md").read_text()
     assert "—" not in t2 and "Ours (RNN)" in t2 and (tmp_path / "rep" / "missing.txt").read_text() == ""
     assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +15,7 @@ import pytest
 import torch
 from conftest import FAST, compose_cfg, mlflow_runs
 
-from wat.run import run
+from wat.run import execute, run
 from wat.train import NonFiniteLossError
 
 
@@ -224,3 +226,106 @@ def test_an_interrupted_run_resumes_in_the_same_mlflow_run(tmp_path: Path) -> No
     client = MlflowClient("sqlite:///" + str(tmp_path / "out" / "mlflow.db"))
     hist = client.get_metric_history(runs.iloc[0]["run_id"], "train_loss")
     assert sorted(h.step for h in hist) == [0, 1]  # continuous from epoch 0, no repeated epoch
+
+
+def _client(tmp: Path) -> object:
+    from mlflow.tracking import MlflowClient
+
+    return MlflowClient("sqlite:///" + str(tmp / "out" / "mlflow.db"))
+
+
+def _no_training(monkeypatch: pytest.MonkeyPatch) -> None:
+    from wat.train import Trainer
+
+    def fit(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a finished config was trained again")
+
+    monkeypatch.setattr(Trainer, "fit", fit)
+
+
+def test_a_finished_config_appears_in_another_experiment_without_retraining(tmp_path: Path,
+                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Trained with tracking off, then requested under experiment A (recorded from its run directory: config,
+    per-epoch history, metrics, files), then under B (a copy of A's record): never trained again."""
+    from reports.runs import load_runs
+
+    m = run(_cfg(tmp_path, ["tracking=none"]))
+    _no_training(monkeypatch)
+    rec_a = execute(_cfg(tmp_path, ["tracking.experiment=A"]))
+    rec_b = execute(_cfg(tmp_path, ["tracking.experiment=B"]))
+    assert rec_a.metrics == rec_b.metrics == m and rec_a.run_id != rec_b.run_id
+    client = _client(tmp_path)
+    a, b = client.get_run(rec_a.run_id), client.get_run(rec_b.run_id)
+    assert a.data.tags["recorded_from"] == str(rec_a.run_dir) and b.data.tags["copied_from_run_id"] == a.info.run_id
+    assert b.data.tags["copied_from_experiment"] == "A" and a.info.status == b.info.status == "FINISHED"
+    assert a.data.params == b.data.params and a.data.params["trainer.epochs"] == "2"
+    for run_id in (a.info.run_id, b.info.run_id):
+        hist = client.get_metric_history(run_id, "train_loss")
+        assert sorted(h.step for h in hist) == [0, 1]  # the per-epoch history, from the checkpoint
+        assert client.get_run(run_id).data.metrics["div_w"] == pytest.approx(m["div_w"])
+        assert {f.path for f in client.list_artifacts(run_id)} == {"config.yaml", "last.pt", "eval_samples.npz"}
+    assert b.info.start_time == a.info.start_time and b.info.end_time == a.info.end_time
+    for exp, run_id in (("A", a.info.run_id), ("B", b.info.run_id)):  # the reports' tables see them
+        assert list(load_runs("sqlite:///" + str(tmp_path / "out" / "mlflow.db"), exp)["run_id"]) == [run_id]
+    assert execute(_cfg(tmp_path, ["tracking.experiment=B"])).run_id == rec_b.run_id  # no second copy
+
+
+def test_dlow_alone_trains_its_first_stage_and_finds_it_again(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from wat.run import prepare
+
+    m = run(_cfg(tmp_path, ["method=dlow", "eval.k=3"]))  # stage1_run_id: auto
+    assert np.isfinite(m["div_w"])
+    runs = _runs(tmp_path)
+    assert sorted(runs["tags.method"]) == ["dlow", "dlow_vae"] and (runs["status"] == "FINISHED").all()
+    stage1 = runs[runs["tags.method"] == "dlow_vae"].iloc[0]
+    assert runs[runs["tags.method"] == "dlow"]["params.method.model.stage1_run_id"].iloc[0] == stage1["run_id"]
+    # the first stage is exactly the run `method=dlow_vae` with the same overrides makes (same config hash)
+    assert stage1["tags.config_hash"] == prepare(_cfg(tmp_path, ["method=dlow_vae", "eval.k=3"]))[2]
+    _no_training(monkeypatch)
+    assert run(_cfg(tmp_path, ["method=dlow_vae", "eval.k=3"]))["div_w"] == pytest.approx(stage1["metrics.div_w"])
+    assert len(_runs(tmp_path)) == 2
+
+
+def test_dlow_alone_needs_tracking(tmp_path: Path) -> None:
+    from wat.data.dataset import DataError
+
+    with pytest.raises(DataError, match=r"stage1_run_id=auto.*tracking is disabled"):
+        run(_cfg(tmp_path, ["method=dlow", "tracking=none"]))
+
+
+def test_sigterm_marks_the_run_killed_and_the_same_command_resumes_it(tmp_path: Path) -> None:
+    args = [*FAST, "trainer.epochs=60", "trainer.epochs_fix=0"]
+    env = {**os.environ, "WAT_OUTPUT_DIR": str(tmp_path / "out"), "WAT_DATA_DIR": str(tmp_path / "data")}
+    p = subprocess.Popen([sys.executable, "-m", "wat.run", *args], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    deadline = time.time() + 300
+    while time.time() < deadline and not list((tmp_path / "out" / "runs").rglob("last.pt")):
+        time.sleep(0.1)  # until the first epoch is checkpointed
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=120)
+    assert p.returncode == 143, out[-3000:]
+    errors = [ln for ln in out.splitlines() if "ERROR" in ln]
+    assert len(errors) == 1 and "interrupted (SIGTERM)" in errors[0] and "Traceback" not in out
+    (killed,) = _runs(tmp_path).itertuples()
+    assert killed.status == "KILLED"
+    assert not list((tmp_path / "out" / "runs").rglob("metrics.json"))
+    done = _cli(tmp_path, args)  # the same command
+    assert done.returncode == 0, done.stderr[-3000:]
+    runs = _runs(tmp_path)
+    assert list(runs["run_id"]) == [killed.run_id] and list(runs["status"]) == ["FINISHED"]
+    steps = sorted(h.step for h in _client(tmp_path).get_metric_history(killed.run_id, "train_loss"))
+    assert steps == list(range(60))  # continuous, no epoch logged twice
+
+
+@pytest.mark.slow
+def test_multirun_parent_fails_when_a_child_fails_and_the_others_still_run(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["-m", "trainer.lr=-1,0.001", *FAST, "trainer.epochs=1", "trainer.epochs_fix=0"])
+    assert p.returncode == 1, p.stderr[-3000:]
+    errors = [ln for ln in (p.stdout + p.stderr).splitlines() if "ERROR" in ln]
+    assert len(errors) == 1 and "trainer.lr must be a number > 0, got -1" in errors[0]
+    assert "Traceback" not in p.stdout + p.stderr
+    runs = _runs(tmp_path)
+    parent = runs[runs["tags.kind"] == "multirun"]
+    assert list(parent["status"]) == ["FAILED"]
+    children = runs[runs["tags.kind"] != "multirun"]  # the bad job failed before a run was opened
+    assert list(children["status"]) == ["FINISHED"] and list(children["params.trainer.lr"]) == ["0.001"]

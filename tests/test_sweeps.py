@@ -60,6 +60,7 @@ def test_shipped_specs_load_and_resolve_on_both_backbones(name: str) -> None:
     (lambda r: r["space"]["lambda_rec"].update(low=-1.0), "space.lambda_rec"),
     (lambda r: r["space"]["lambda_rec"].update(lo=1.0), "unknown field 'lo'"),
     (lambda r: r["objectives"][0].update(direction="up"), "direction must be maximize or minimize"),
+    (lambda r: r["objectives"][0].update(metric="acc"), "selects on the validation split; use a val_"),
     (lambda r: r["pruner"].update(n_warmup=3), "pruner"),
     (lambda r: r["sampler"]["tpe"].update(bogus=1), "sampler.tpe"),
     (lambda r: r.update(enqueue=[{"lambda_rec": 1.0}]), "must set every parameter"),
@@ -112,7 +113,9 @@ def test_bad_input_is_one_line_and_exit_1(tmp_path: Path, caplog: pytest.LogCapt
     cases = [(["study=nope"], "unknown study 'nope'"), (["study=lambdas", "trainer=nope"], "bad override"),
              (["study=lambdas", "trainer.epochz=1"], "bad override"),
              (["study=lambdas", "dataset.weights.rnn.rec=5"], "which the study searches"),
-             (["trainer=debug"], "give exactly one study=")]
+             (["trainer=debug"], "give exactly one study="),
+             (["study=lambdas", "eval.validation=false"], "trials select on the validation split: eval.test=false"),
+             (["study=lambdas", "dataset.val=null"], "trials select on the validation split")]
     for argv, message in cases:
         caplog.clear()
         assert main([*argv, *paths]) == 1
@@ -197,6 +200,26 @@ def check_accounting(env: dict, study: optuna.Study) -> object:
     return children
 
 
+def check_tested(env: dict, study: optuna.Study, selected: list[int], children: object) -> None:
+    """No trial's run holds a test-split metric; the selected trials' test metrics are on the parent run
+    (step = trial number) and in the summary, and agree with the study's record of them."""
+    from mlflow.tracking import MlflowClient
+
+    assert children.filter(regex=r"^metrics\.(acc|fid_te|div_w)$").empty  # test metrics: none on a trial
+    assert children["metrics.val_acc"].notna().any()
+    runs = mlflow_runs(env["out"] / "mlflow.db")
+    parent = runs[(runs["tags.kind"] == "study") & (runs["tags.study"] == env["name"])].iloc[0]
+    assert parent["tags.tested_trials"] == ",".join(map(str, sorted(selected)))
+    client = MlflowClient("sqlite:///" + str(env["out"] / "mlflow.db"))
+    hist = {h.step: h.value for h in client.get_metric_history(parent["run_id"], "test_acc")}
+    assert sorted(hist) == sorted(selected)
+    for n in selected:
+        assert hist[n] == pytest.approx(study.user_attrs[f"test_trial_{n}"]["acc"])
+    assert {a.path for a in client.list_artifacts(parent["run_id"])} >= {f"trial_{n}" for n in selected}
+    assert "Test split (evaluated once, for the selected trial(s) only" in (
+        env["out"] / "sweeps" / env["name"] / "summary.md").read_text()
+
+
 @pytest.mark.slow
 def test_two_workers_account_every_trial_once(study_env: dict) -> None:
     """Enqueued trials that complete, get pruned, fail (inf loss) and repeat a finished config, plus one QMC
@@ -237,6 +260,7 @@ def test_two_workers_account_every_trial_once(study_env: dict) -> None:
         assert (folder / f).is_file(), f
     summary = (folder / "summary.md").read_text()
     assert f"+sweep={env['name']}" in summary and "PRUNED" in summary and "| FAIL |" in summary
+    check_tested(env, study, [best.number], children)
 
 
 @pytest.mark.slow
@@ -292,6 +316,7 @@ def test_pareto_study_exports_every_pareto_trial(study_env: dict) -> None:
     assert (Path(CONF_DIR) / "sweep" / f"{env['name']}.yaml").is_file()
     folder = env["out"] / "sweeps" / env["name"]
     assert (folder / "pareto.png").is_file() and (folder / "history_val_acc.png").is_file()
+    check_tested(env, study, [t.number for t in study.best_trials], check_accounting(env, study))
     # re-running the finished command resumes it: nothing to do, same study, same trials
     assert main(["study=lambdas_pareto", f"--study-name={env['name']}", "--n-trials=3", f"--storage={storage}",
                  *FAST, *env["paths"]]) == 0

@@ -152,18 +152,41 @@ def _gt_features(model: ActionClassifier, dataset: MotionDataset, max_len: int) 
     return feats, 100.0 * accuracy(logits, label)
 
 
-def _load_official(folder: Path, centered: bool) -> EvalClassifier:
-    """The authors' classifier and GT statistics from ``folder``."""
+def official_files(data_cfg: Mapping[str, Any]) -> dict[str, Path] | None:
+    """The authors' classifier checkpoint and GT statistics named by ``dataset.official_classifier``.
+
+    None when the dataset has no official classifier (ours is trained and cached instead). Checked
+    before a run trains, so a missing folder or file costs no training time.
+
+    Returns:
+        ``{"checkpoint": ..., "train": ..., "test": ...}`` (the GT statistics of each split).
+
+    Raises:
+        DataError: the folder or one of its files is missing (one line naming it and the setting).
+    """
+    if not data_cfg.get("official_classifier"):
+        return None
+    folder = Path(str(data_cfg["official_classifier"])).expanduser().resolve()
     ckpts = sorted(folder.glob("classifier_epoch*.p"))
     if not ckpts:
         raise DataError(f"{folder}: no classifier_epoch*.p (the official WAT classifier); set "
                         "dataset.official_classifier or WAT_OFFICIAL_DIR")
-    model = ActionClassifier.from_wat_checkpoint(ckpts[-1])
+    files = {"checkpoint": ckpts[-1], **{split: folder / f"gt_features_{split}.npz" for split in ("train", "test")}}
+    for path in files.values():
+        if not path.is_file():
+            raise DataError(f"{path}: missing (the official GT statistics); set dataset.official_classifier "
+                            "or WAT_OFFICIAL_DIR to a complete folder")
+    return files
+
+
+def _load_official(files: Mapping[str, Path], centered: bool) -> EvalClassifier:
+    """The authors' classifier and GT statistics (:func:`official_files`)."""
+    model = ActionClassifier.from_wat_checkpoint(files["checkpoint"])
     gt = {}
     for split in ("train", "test"):
-        g = load_gt_statistics(folder / f"gt_features_{split}.npz")
+        g = load_gt_statistics(files[split])
         gt[split] = (g["mu"], g["cov"]) if not centered else feature_statistics(g["feats"], centered=True)
-    return EvalClassifier(model, gt, centered, {"source": str(ckpts[-1])})
+    return EvalClassifier(model, gt, centered, {"source": str(files["checkpoint"])})
 
 
 def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
@@ -178,8 +201,9 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         centered: FID mode (see :class:`EvalClassifier`).
         tracker: receives the classifier's own accuracies.
     """
-    if data_cfg.get("official_classifier"):
-        return _load_official(Path(str(data_cfg["official_classifier"])).expanduser().resolve(), centered)
+    official = official_files(data_cfg)
+    if official is not None:
+        return _load_official(official, centered)
     settings = data_cfg["classifier"]
     max_len = int(data_cfg["max_len"])
     fp = fingerprint(train, test, settings)

@@ -22,6 +22,7 @@ from typing import Any
 
 import hydra
 import numpy as np
+import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -30,12 +31,35 @@ from wat.data.dataset import DataError, MotionDataset
 from wat.data.loading import carve_validation, load_split, make_sampler, split_paths
 from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
-from wat.eval_classifier import load_eval_classifier, with_reference
+from wat.eval_classifier import EvalClassifier, load_eval_classifier, official_files, with_reference
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write
+from wat.models.predictor import Predictor
 from wat.rng import torch_global_seed
-from wat.tracking import MLflowTracker, NullTracker, Tracker, flatten, tracking_uri
-from wat.train import CHECKPOINT, EpochCallback, NonFiniteLossError, Trainer, checkpoint_meta
+from wat.tracking import (
+    PARENT_ENV,
+    MLflowTracker,
+    NullTracker,
+    Terminated,
+    Tracker,
+    copy_run,
+    end_open_parents,
+    experiment_id,
+    finished_runs,
+    flatten,
+    mlflow_client,
+    sigterm_as_interrupt,
+    tracking_uri,
+)
+from wat.train import (
+    CHECKPOINT,
+    EpochCallback,
+    NonFiniteLossError,
+    Trainer,
+    check_same_config,
+    checkpoint_meta,
+    load_checkpoint,
+)
 
 log = logging.getLogger("wat.run")
 
@@ -136,6 +160,12 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
     OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
     if not cfg.method.train_on_pseudo_transitions:
         OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
+    epochs, fix = cfg.trainer.get("epochs"), cfg.trainer.get("epochs_fix")
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in (epochs, fix)) and fix > epochs >= 1:
+        # e.g. trainer.epochs=N alone below the trainer's epochs_fix: hashed and logged as clamped
+        log.warning("trainer.epochs_fix %d > trainer.epochs %d: clamped to %d (constant lr throughout)", fix,
+                    epochs, epochs)
+        OmegaConf.update(cfg, "trainer.epochs_fix", epochs)
     resolved = OmegaConf.to_container(cfg, resolve=True)
     return cfg, resolved, config_hash(resolved)
 
@@ -166,13 +196,43 @@ def mark_finished(rdir: Path, metrics: Mapping[str, float]) -> None:
     atomic_write(rdir / "metrics.json", lambda f: f.write_text(json.dumps(dict(metrics), indent=1)))
 
 
+@dataclass(frozen=True)
+class RunRecord:
+    """What :func:`execute` did.
+
+    Attributes:
+        metrics: the run's final metrics (``metrics.json``).
+        run_id: its MLflow run in the requested experiment (None with ``tracking.enabled=false``).
+        run_dir: its run directory.
+        config_hash: its config hash.
+    """
+
+    metrics: dict[str, float]
+    run_id: str | None
+    run_dir: Path
+    config_hash: str
+
+
+STAGE1_AUTO = "auto"
+"""``method.model.stage1_run_id: auto``: a two-stage method's first stage is found or trained by :func:`execute`."""
+
+
 def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
         parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> dict[str, float]:
-    """Train and evaluate one configuration; return its final metrics.
+    """Train and evaluate one configuration; return its final metrics (:func:`execute`'s ``metrics``)."""
+    return execute(cfg, callbacks, tags=tags, parent_run_id=parent_run_id, killed_by=killed_by).metrics
+
+
+def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: Mapping[str, str] | None = None,
+            parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> RunRecord:
+    """Train and evaluate one configuration.
 
     The pipeline: prepare the config -> load the data -> build the method -> train -> evaluate ->
     log -> mark finished. A run whose directory already holds ``metrics.json`` (same config hash) is
-    not retrained: its metrics are returned. An interrupted run resumes from its last checkpoint.
+    not retrained: its metrics are returned, and if the requested MLflow experiment has no finished
+    run of it, its record is copied there (:func:`record_finished`). An interrupted run resumes from
+    its last checkpoint, in the same MLflow run. A two-stage method (``method.stage1``, with
+    ``method.model.stage1_run_id: auto``) runs its first stage first (:func:`resolve_stage1`).
 
     Args:
         cfg: the composed config (``python -m wat.run``'s, or Hydra's compose API's).
@@ -186,15 +246,23 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     cfg, resolved, chash = prepare(cfg)
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
+    run_tags = make_tags(cfg, chash, tags)
     if (rdir / "metrics.json").exists():
-        log.info("already finished: %s (config %s); not retrained", rdir, chash)
-        return json.loads((rdir / "metrics.json").read_text())
-    check_eval(eval_cfg)  # bad input is reported before any work is done
+        metrics = json.loads((rdir / "metrics.json").read_text())
+        run_id = record_finished(resolved, run_tags, rdir, metrics, parent_run_id)
+        log.info("already finished: %s (config %s); not retrained%s", rdir, chash,
+                 f"; MLflow run {run_id}" if run_id else "")
+        return RunRecord(metrics, run_id, rdir, chash)
+    check_eval(eval_cfg, data_cfg)  # bad input is reported before any work is done
     trainer = make_trainer(resolved["trainer"])
-    data = load_data(data_cfg, paths["data_dir"])
+    previous = checkpoint_meta(rdir / CHECKPOINT)  # an unreadable or foreign checkpoint, before any work too
+    if previous:
+        check_same_config(rdir / CHECKPOINT, previous, chash)
+    cfg, resolved = resolve_stage1(cfg, resolved, parent_run_id)
+    data = load_data(data_cfg, paths["data_dir"])  # a missing data file is reported first
+    official_files(data_cfg)  # the official classifier's files: checked before training, not after
     with torch_global_seed(int(cfg.seed)):  # parameter initialisation draws from torch's global generator
         model = instantiate(cfg.method.model)
-    run_tags = make_tags(cfg, chash, tags)
     meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
             "horizon": data.sampler.horizon, "train_sequences": len(data.train),
             "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test)}
@@ -204,8 +272,7 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
     log.info("run directory %s", rdir)
     # an interrupted run of this config goes on in its MLflow run; a sweep's retry of a killed trial (extra
     # tags) is a new Optuna trial and gets its own child run
-    previous = checkpoint_meta(rdir / CHECKPOINT)
-    resume_id = previous.get("mlflow_run_id") if previous.get("config_hash") == chash and not tags else None
+    resume_id = previous.get("mlflow_run_id") if previous and not tags else None
     with open_tracker(resolved, run_tags, parent_run_id, killed_by, resume_id) as tracker:
         if tracker.run_id is not None:
             log.info("MLflow run %s in %s%s", tracker.run_id, resolved["tracking"]["uri"],
@@ -218,27 +285,165 @@ def run(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, tags: 
         classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                           eval_cfg["fid_mode"] == "standard", tracker)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
-        val_scores = {}
+        scores: dict[str, float] = {}
         if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
             on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
-            val_scores = {f"val_{k}": v for k, v in
-                          evaluate(model, data.val, eval_cfg, data_cfg, trainer.dtype, on_val, stop_fn)[0].items()}
-        scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn)
-        scores = {"params": float(n_params), **scores, **val_scores,
-                  **table1_statistics(data.training_split, data.test),
+            scores = {f"val_{k}": v for k, v in
+                      evaluate(model, data.val, eval_cfg, data_cfg, trainer.dtype, on_val, stop_fn)[0].items()}
+        samples = None
+        if eval_cfg["test"]:  # a sweep's trials skip it: the study tests only the trials it selects
+            test_scores, samples = evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn,
+                                                       rdir / SAMPLES)
+            scores.update(test_scores)
+        scores = {"params": float(n_params), **scores, **table1_statistics(data.training_split, data.test),
                   "data_val": float(0 if data.val is None else len(data.val))}
         tracker.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
         tracker.log_artifact(rdir / CHECKPOINT)
-        show = showcase(model, data.test, eval_cfg, data_cfg, trainer.dtype, stop_fn)
-        tracker.log_artifact(save_samples(rdir / SAMPLES, groups, show, data.test))
+        if samples is not None:
+            tracker.log_artifact(samples)
         mark_finished(rdir, metrics)
+        run_id = tracker.run_id
     log.info("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
-    return metrics
+    return RunRecord(metrics, run_id, rdir, chash)
 
 
-def check_eval(eval_cfg: Mapping[str, Any]) -> None:
-    """Raise :class:`DataError` naming the first bad field of the resolved ``eval`` node (checked before any work)."""
+def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], dtype: torch.dtype,
+                        classifier: EvalClassifier, stop_fn: Any, samples_path: Path) -> tuple[dict[str, float], Path]:
+    """The protocol on the test split, and the figure samples (:data:`SAMPLES`) written to ``samples_path``.
+
+    Returns:
+        ``(scores, samples_path)``.
+    """
+    eval_cfg, data_cfg = resolved["eval"], resolved["dataset"]
+    scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, dtype, classifier, stop_fn)
+    show = showcase(model, data.test, eval_cfg, data_cfg, dtype, stop_fn)
+    return scores, save_samples(samples_path, groups, show, data.test)
+
+
+def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
+    """The test-split metrics of a finished run of ``cfg`` trained with ``eval.test=false``, from its checkpoint.
+
+    How a study tests only the trials it selected: the trial's model (``last.pt`` of its run directory)
+    is evaluated with the same protocol, classifier and stop criterion as :func:`execute` would have
+    used. Nothing is logged; the caller logs the scores where they belong (the study's parent run).
+
+    Raises:
+        DataError: the run of ``cfg`` has not finished.
+    """
+    check_mandatory(cfg)
+    cfg, resolved, chash = prepare(cfg)
+    paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
+    rdir = run_dir_for(cfg, paths["output_dir"], chash)
+    if not (rdir / "metrics.json").exists():
+        raise DataError(f"{rdir}: the run of config {chash} has not finished; nothing to test")
+    trainer = make_trainer(resolved["trainer"])
+    cfg, resolved = resolve_stage1(cfg, resolved, None)
+    data = load_data(data_cfg, paths["data_dir"])
+    with torch_global_seed(int(cfg.seed)):
+        model = instantiate(cfg.method.model)
+    model.to(dtype=trainer.dtype).load_state_dict(load_checkpoint(rdir / CHECKPOINT)["model"])  # the trained dtype
+    model.eval()
+    classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
+                                      eval_cfg["fid_mode"] == "standard", NullTracker())
+    stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+    return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
+
+
+def resolve_stage1(cfg: DictConfig, resolved: dict[str, Any], parent_run_id: str | None
+                   ) -> tuple[DictConfig, dict[str, Any]]:
+    """Give a two-stage method the MLflow run id of its first stage, running that stage if needed.
+
+    A method config with a ``stage1`` node (DLow: ``conf/method/dlow.yaml``, its stage 1 ``dlow_vae``)
+    and ``model.stage1_run_id: auto`` depends on the run of the same config with ``method`` replaced
+    by ``method.stage1`` (the same data, trainer, seed and overrides): :func:`execute` runs it (a
+    finished one is found by its config hash; it is trained otherwise), and its run id is filled in.
+    The config hash of the second stage keeps ``auto``: its first stage is determined by its config.
+    An explicit run id is left as it is.
+
+    Returns:
+        ``(cfg, resolved)`` with the run id in place (copies; unchanged when nothing is to resolve).
+
+    Raises:
+        DataError: ``auto`` with tracking disabled (the first stage is read from the MLflow store).
+    """
+    if "stage1" not in cfg.method or cfg.method.model.get("stage1_run_id") != STAGE1_AUTO:
+        return cfg, resolved
+    if not resolved["tracking"]["enabled"]:
+        raise DataError(f"method.model.stage1_run_id={STAGE1_AUTO}: the first stage is read from the MLflow store, "
+                        "but tracking is disabled; enable tracking or set method.model.stage1_run_id=<run id>")
+    stage1 = copy.deepcopy(cfg)
+    OmegaConf.update(stage1, "method", OmegaConf.to_container(cfg.method.stage1), merge=False)
+    log.info("%s needs its first stage: method=%s with the same config", cfg.method.name, stage1.method.name)
+    record = execute(stage1, parent_run_id=parent_run_id)
+    cfg = copy.deepcopy(cfg)
+    OmegaConf.update(cfg, "method.model.stage1_run_id", record.run_id)
+    resolved = copy.deepcopy(resolved)
+    resolved["method"]["model"]["stage1_run_id"] = record.run_id
+    log.info("first stage: MLflow run %s (%s)", record.run_id, record.run_dir)
+    return cfg, resolved
+
+
+def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: Path, metrics: Mapping[str, float],
+                    parent_run_id: str | None) -> str | None:
+    """The MLflow run of a finished run directory in the requested experiment, copied there if it is missing.
+
+    The same configuration requested under another experiment (``reports.reproduce`` after the same
+    runs were made by hand) is not retrained but must appear in that experiment's tables. The copy is
+    a new run in the requested experiment (:func:`wat.tracking.copy_run`): the original's params,
+    complete metric histories, artifacts and start/end times, this request's tags (``overrides``,
+    the parent run), and the tags ``copied_from_run_id`` / ``copied_from_experiment``. Where the store
+    has no finished run of this config (trained with tracking off, or into another store), the run
+    directory is recorded instead: config, per-epoch history from the checkpoint, ``metrics.json``,
+    the checkpoint and samples (tag ``recorded_from``).
+
+    Returns:
+        The run id in the requested experiment (None with tracking disabled).
+    """
+    tr = resolved["tracking"]
+    if not tr["enabled"]:
+        return None
+    client = mlflow_client(tr["uri"])
+    exp_id = experiment_id(client, tr["experiment"])
+    chash = tags["config_hash"]
+    here = finished_runs(client, chash, [exp_id])
+    if here:
+        return here[0].info.run_id
+    parent = parent_run_id or os.environ.get(PARENT_ENV) or None
+    new_tags = {**tags, **({"mlflow.parentRunId": parent} if parent else {})}
+    source = sorted(finished_runs(client, chash), key=lambda r: "copied_from_run_id" in r.data.tags)  # originals first
+    if source:
+        run_id = copy_run(client, source[0], exp_id, new_tags)
+        log.info("config %s finished in experiment %s (run %s): copied into %s as run %s", chash,
+                 client.get_experiment(source[0].info.experiment_id).name, source[0].info.run_id, tr["experiment"],
+                 run_id)
+        return run_id
+    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    run_id = client.create_run(exp_id, run_name=name, tags={**new_tags, "recorded_from": str(rdir),
+                                                              "mlflow.runName": name}).info.run_id
+    recorder = MLflowTracker.attach(client, run_id, resumed=False)
+    recorder.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
+    recorder.log_text(OmegaConf.to_yaml(OmegaConf.create(dict(resolved))), "config.yaml")
+    history = load_checkpoint(rdir / CHECKPOINT)["history"] if (rdir / CHECKPOINT).exists() else []
+    for row in history:
+        recorder.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
+    last_epoch = history[-1] if history else {}  # as execute logs them: the final epoch's values once
+    recorder.log_metrics({k: v for k, v in metrics.items() if k not in last_epoch},
+                         step=int(resolved["trainer"]["epochs"]))
+    for f in (CHECKPOINT, SAMPLES):
+        if (rdir / f).exists():
+            recorder.log_artifact(rdir / f)
+    client.set_terminated(run_id, status="FINISHED")
+    log.info("config %s finished in %s but the store has no run of it: recorded as run %s", chash, rdir, run_id)
+    return run_id
+
+
+def check_eval(eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any] | None = None) -> None:
+    """Raise :class:`DataError` naming the first bad field of the resolved ``eval`` node (checked before any work).
+
+    ``data_cfg`` (the resolved ``dataset`` node) is needed to check that a run with ``eval.test=false``
+    still evaluates something: the validation split.
+    """
     for field, allowed in {"fid_mode": ("paper", "standard"), "dtw_backend": ("exact", "fastdtw")}.items():
         if eval_cfg.get(field) not in allowed:
             raise DataError(f"eval.{field} must be one of {list(allowed)}, got {eval_cfg.get(field)!r}")
@@ -251,6 +456,12 @@ def check_eval(eval_cfg: Mapping[str, Any]) -> None:
     seeds = eval_cfg.get("seeds")
     if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
         raise DataError(f"eval.seeds must be a non-empty list of integers, got {seeds!r}")
+    for field in ("validation", "test"):
+        if not isinstance(eval_cfg.get(field), bool):
+            raise DataError(f"eval.{field} must be true or false, got {eval_cfg.get(field)!r}")
+    if data_cfg is not None and not eval_cfg["test"] and not (eval_cfg["validation"] and data_cfg.get("val")):
+        raise DataError("eval.test=false evaluates only the validation split: set eval.validation=true (and a "
+                        "dataset.val split), or eval.test=true")
 
 
 def check_mandatory(cfg: DictConfig) -> None:
@@ -294,22 +505,35 @@ def _hydra_error_line(exc: Exception) -> str:
     return f"{override}: {text}" if override else text
 
 
+class JobFailed(Exception):
+    """A multirun job ended with bad input or a failed run; its one ``ERROR`` line was already logged.
+
+    Raised (not ``sys.exit``) so Hydra records the job as failed and runs the others; ``main`` then
+    exits 1 without a traceback and ends the multirun's parent run FAILED.
+    """
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="config")
 def _hydra_main(cfg: DictConfig) -> Any:
+    from hydra.core.hydra_config import HydraConfig
     from hydra.errors import InstantiationException
+    from hydra.types import RunMode
     from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
 
     try:
         return run(cfg)
     except (DataError, NonFiniteLossError) as exc:
-        log.error("%s", _one_line(str(exc)))
+        line = _one_line(str(exc))
     except (MissingMandatoryValue, InterpolationResolutionError) as exc:
-        log.error("%s: %s", exc.full_key, str(exc.msg).splitlines()[0])
+        line = f"{exc.full_key}: {str(exc.msg).splitlines()[0]}"
     except InstantiationException as exc:
         if not isinstance(exc.__cause__, ValueError):  # only a constructor's own check of its arguments
             raise
         node = str(exc).rpartition("full_key: ")[2].strip() if "full_key: " in str(exc) else "_target_"
-        log.error("%s: %s", node, _one_line(str(exc.__cause__)))
+        line = f"{node}: {_one_line(str(exc.__cause__))}"
+    log.error("%s", line)
+    if HydraConfig.initialized() and HydraConfig.get().mode == RunMode.MULTIRUN:
+        raise JobFailed(line)
     sys.exit(1)
 
 
@@ -319,25 +543,46 @@ def main() -> Any:
     Bad input ends with one ``ERROR`` line naming the field, option or file and exit status 1, no
     traceback: Hydra's composition errors (an unknown option or key, an override that does not parse)
     are reported here, the run's own (:func:`check_mandatory`, :func:`check_eval`, :class:`DataError`, ...) in
-    ``_hydra_main``.
+    ``_hydra_main``; a multirun runs its other jobs first (:class:`JobFailed`). Ctrl-C or SIGTERM end
+    the MLflow run KILLED and exit 130 / 143; the same command resumes it. A multirun's parent run ends
+    FAILED or KILLED when the multirun stops early (:func:`wat.tracking.end_open_parents`).
     ``HYDRA_FULL_ERROR=1`` keeps Hydra's own report and traceback.
     """
     from hydra.errors import ConfigCompositionException, OverrideParseException
 
     register_resolvers()
     sys.argv = expand_all(sys.argv)
-    if os.environ.get("HYDRA_FULL_ERROR"):
-        return _hydra_main()
+    full = bool(os.environ.get("HYDRA_FULL_ERROR"))
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors instead of printing them over several lines
     try:
-        return _hydra_main()
+        with sigterm_as_interrupt():
+            return _hydra_main()
     except (ConfigCompositionException, OverrideParseException) as exc:
-        err = logging.StreamHandler()  # on stderr, as the job log prints it (Hydra's logging may not be set up)
-        err.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
-        err.handle(logging.LogRecord(log.name, logging.ERROR, __file__, 0, "%s", (_hydra_error_line(exc),), None))
+        if full:
+            raise
+        _stderr_error(_hydra_error_line(exc))
         sys.exit(1)
+    except JobFailed:
+        end_open_parents("FAILED")
+        sys.exit(1)
+    except KeyboardInterrupt as exc:
+        end_open_parents("KILLED")
+        _stderr_error(f"interrupted ({'SIGTERM' if isinstance(exc, Terminated) else 'Ctrl-C'}): the MLflow run is "
+                      "KILLED; run the same command again to resume from the last checkpoint")
+        sys.exit(143 if isinstance(exc, Terminated) else 130)
+    except BaseException as exc:
+        end_open_parents("FAILED" if not isinstance(exc, SystemExit) or exc.code else "FINISHED")
+        raise
     finally:
-        os.environ.pop("HYDRA_FULL_ERROR", None)
+        if not full:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+
+
+def _stderr_error(line: str) -> None:
+    """``line`` as the job log prints an ERROR record, on stderr (Hydra's logging may not be set up)."""
+    err = logging.StreamHandler()
+    err.setFormatter(logging.Formatter("[%(asctime)s][%(name)s][%(levelname)s] - %(message)s"))
+    err.handle(logging.LogRecord(log.name, logging.ERROR, __file__, 0, "%s", (line,), None))
 
 
 if __name__ == "__main__":

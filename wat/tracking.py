@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -94,6 +95,66 @@ def experiment_id(client: Any, name: str) -> str:
         return client.create_experiment(name, artifact_location=artifact_location(str(client.tracking_uri)))
     except Exception:  # created concurrently by another process
         return client.get_experiment_by_name(name).experiment_id
+
+
+def finished_runs(client: Any, config_hash: str, experiment_ids: list[str] | None = None) -> list[Any]:
+    """FINISHED runs tagged ``config_hash`` (newest first) in ``experiment_ids`` (None: every active experiment)."""
+    if experiment_ids is None:
+        experiment_ids = [e.experiment_id for e in client.search_experiments()]
+    if not experiment_ids:
+        return []
+    return client.search_runs(experiment_ids, f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+                              order_by=["attributes.start_time DESC"], max_results=1000)
+
+
+COPY_DROPS = ("mlflow.parentRunId", "mlflow.runName", "kind", "study", "trial", "optuna_state", "cached", "note")
+"""Tags of a run that :func:`copy_run` does not carry over (where and as what it was run the first time)."""
+
+
+def copy_run(client: Any, source: Any, experiment: str, tags: Mapping[str, str]) -> str:
+    """Copy the finished run ``source`` into the experiment id ``experiment``; returns the new run's id.
+
+    The copy has the source's params, every metric's complete history (values, steps, timestamps),
+    its artifacts, and its start and end times; its tags are the source's (less :data:`COPY_DROPS`)
+    updated with ``tags`` (except ``git_sha``: the commit that trained it), plus
+    ``copied_from_run_id`` and ``copied_from_experiment``. MLflow cannot list one run in two
+    experiments, so a copy is how a finished configuration appears in another experiment's tables.
+    """
+    import tempfile
+
+    from mlflow.entities import Metric, Param
+
+    src_id = source.info.run_id
+    kept = {k: v for k, v in source.data.tags.items() if k not in COPY_DROPS and not k.startswith("mlflow.")}
+    name = tags.get("mlflow.runName") or source.info.run_name
+    new_tags = {**kept, **tags, "git_sha": kept.get("git_sha", tags.get("git_sha", "unknown")),
+                "copied_from_run_id": src_id,
+                "copied_from_experiment": client.get_experiment(source.info.experiment_id).name,
+                "mlflow.runName": name}
+    run_id = client.create_run(experiment, start_time=source.info.start_time, tags=new_tags,
+                               run_name=name).info.run_id
+    params = [Param(k, v) for k, v in source.data.params.items()]
+    for i in range(0, len(params), 100):
+        client.log_batch(run_id, params=params[i : i + 100])
+    metrics = [Metric(m.key, m.value, m.timestamp, m.step) for key in source.data.metrics
+               for m in client.get_metric_history(src_id, key)]
+    for i in range(0, len(metrics), 1000):
+        client.log_batch(run_id, metrics=metrics[i : i + 1000])
+    quiet = {"MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false"}  # no progress bar on stderr for a few local files
+    before = {k: os.environ.get(k) for k in quiet}
+    os.environ.update(quiet)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            if client.list_artifacts(src_id):
+                client.log_artifacts(run_id, client.download_artifacts(src_id, "", tmp))
+    finally:
+        for k, v in before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    client.set_terminated(run_id, status="FINISHED", end_time=source.info.end_time)
+    return run_id
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -183,6 +244,16 @@ class MLflowTracker:
         self.run_id = run.info.run_id
         return self
 
+    @classmethod
+    def attach(cls, client: Any, run_id: str, *, resumed: bool) -> MLflowTracker:
+        """A tracker logging into the existing run ``run_id`` (no context: the caller ends the run).
+
+        ``resumed``: the run may already hold params (only new keys are logged then).
+        """
+        tracker = cls(uri=str(client.tracking_uri), experiment="", run_name="", tags={}, parent_run_id=None)
+        tracker._client, tracker.run_id, tracker.resumed = client, run_id, resumed
+        return tracker
+
     def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: Any) -> None:
         status = "FINISHED" if exc_type is None else "KILLED" if issubclass(exc_type, self.killed_by) else "FAILED"
         if exc is not None:
@@ -217,11 +288,57 @@ class MLflowTracker:
         self._client.log_artifact(self.run_id, str(path))
 
 
+_OPEN_PARENTS: dict[str, Any] = {}
+"""Multirun parent runs of this process not ended yet: run id -> client (see :func:`end_open_parents`)."""
+
+
+def end_open_parents(status: str) -> None:
+    """End this process's open multirun parent runs with ``status`` (FAILED, KILLED).
+
+    Hydra calls ``on_multirun_end`` only when every job succeeded; ``python -m wat.run`` calls this
+    when a multirun stops otherwise (a failed job, Ctrl-C, SIGTERM), so no parent is left RUNNING.
+    """
+    for run_id, client in list(_OPEN_PARENTS.items()):
+        client.set_terminated(run_id, status=status)
+        del _OPEN_PARENTS[run_id]
+    os.environ.pop(PARENT_ENV, None)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by :func:`sigterm_as_interrupt`: handled as Ctrl-C is (runs end KILLED)."""
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises :class:`Terminated` (a ``KeyboardInterrupt``) in the main thread.
+
+    So a run stopped by ``kill``, a scheduler's time limit or a pre-emption ends its MLflow run KILLED
+    (not left RUNNING) and keeps its last checkpoint for the resume. A no-op outside the main thread.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise Terminated("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 class MultirunParentCallback(Callback):
     """Hydra callback: one MLflow parent run per multirun, every job nested under it.
 
     ``on_multirun_start`` creates the store schema once (avoiding the sqlite first-use race between
-    parallel workers) and the parent run, and exports its id; ``on_multirun_end`` closes it.
+    parallel workers) and the parent run, and exports its id; ``on_multirun_end`` (every job
+    succeeded) ends it FINISHED; a multirun that stops otherwise ends it FAILED or KILLED
+    (:func:`end_open_parents`).
     """
 
     def __init__(self) -> None:
@@ -239,9 +356,11 @@ class MultirunParentCallback(Callback):
         run = self._client.create_run(exp_id, run_name=f"multirun {time.strftime('%Y-%m-%d %H:%M:%S')}",
                                       tags={"kind": "multirun", "overrides": overrides[:5000]})
         self._run_id = run.info.run_id
+        _OPEN_PARENTS[self._run_id] = self._client
         os.environ[PARENT_ENV] = self._run_id
 
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:  # noqa: D102
-        if self._run_id is not None:
+        if self._run_id is not None and self._run_id in _OPEN_PARENTS:
             self._client.set_terminated(self._run_id, status="FINISHED")
+            del _OPEN_PARENTS[self._run_id]
             os.environ.pop(PARENT_ENV, None)

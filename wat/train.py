@@ -61,6 +61,33 @@ def adam_with_schedule(params: Iterable[torch.nn.Parameter], *, lr: float, epoch
     return opt, torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, epochs, epochs_fix))
 
 
+def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
+    """A checkpoint this trainer wrote (tensors, numbers, strings, lists and dicts only: ``weights_only``).
+
+    ``mmap`` maps the file instead of reading its tensors (for reading its ``meta`` only).
+
+    Raises:
+        DataError: the file is not a readable checkpoint (truncated, corrupt, or not ours), one line naming it.
+    """
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+    except Exception as exc:  # torch raises RuntimeError, pickle.UnpicklingError, EOFError, ... for a bad file
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise DataError(f"{path}: not a readable checkpoint ({first[:200]}); delete it to train this run "
+                        "from scratch") from None
+    if not isinstance(ck, dict) or not {"model", "meta"} <= ck.keys():
+        raise DataError(f"{path}: not a checkpoint of wat.train (no 'model' and 'meta' entries); delete it "
+                        "to train this run from scratch")
+    return ck
+
+
+def check_same_config(path: Path, meta: Mapping[str, Any], config_hash: str | None) -> None:
+    """Raise :class:`DataError` if the checkpoint ``path`` (its ``meta``) was written by another config."""
+    if meta.get("config_hash") != config_hash:
+        raise DataError(f"{path} belongs to another config ({meta.get('config_hash')}); delete it or change "
+                        "paths.output_dir")
+
+
 def checkpoint_meta(path: Path) -> dict[str, Any]:
     """The ``meta`` entry of a checkpoint (config hash, MLflow run id, ...), ``{}`` if there is none.
 
@@ -68,7 +95,7 @@ def checkpoint_meta(path: Path) -> dict[str, Any]:
     """
     if not path.exists():
         return {}
-    return dict(torch.load(path, map_location="cpu", weights_only=False, mmap=True).get("meta", {}))
+    return dict(load_checkpoint(path, mmap=True)["meta"])
 
 
 def check_finite(loss: torch.Tensor, epoch: int, step: int, terms: Mapping[str, torch.Tensor] | None = None) -> None:
@@ -127,10 +154,8 @@ class Trainer:
             raise bad("threads", "an integer >= 1 or null", threads)
         if not isinstance(progress, bool):
             raise bad("progress", "true or false", progress)
-        if epochs_fix > epochs:
-            log.warning("trainer.epochs_fix %d > trainer.epochs %d: clamped to %d (constant lr throughout)",
-                        epochs_fix, epochs, epochs)
-            epochs_fix = epochs
+        if epochs_fix > epochs:  # wat.run.prepare clamps it (with a warning) before the config is hashed
+            raise bad("epochs_fix", f"<= trainer.epochs ({epochs})", epochs_fix)
         self.epochs = epochs
         self.epochs_fix = epochs_fix
         self.lr = lr
@@ -225,10 +250,8 @@ class Trainer:
         last = run_dir / CHECKPOINT
         start, history, resumed = 0, [], None
         if last.exists():
-            ck = torch.load(last, map_location="cpu", weights_only=False)
-            if ck["meta"].get("config_hash") != meta.get("config_hash"):
-                raise DataError(f"{last} belongs to another config ({ck['meta'].get('config_hash')}); "
-                                   "delete it or change paths.output_dir")
+            ck = load_checkpoint(last)
+            check_same_config(last, ck["meta"], meta.get("config_hash"))
             model.load_state_dict(ck["model"])
             opt.load_state_dict(ck["optimizer"])
             sched.load_state_dict(ck["scheduler"])

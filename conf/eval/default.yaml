@@ -10,5 +10,8 @@ chain_histories_per_action: 4
 fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances
 figure_samples: 4           # samples per label from one fixed history, logged for the report figures
 # also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
-# test split is always evaluated once, at the end
+# test split is evaluated once, at the end (eval.test)
 validation: false
+# evaluate the test split at the end; a sweep runs its trials with false and tests only the trials it
+# selects, from their checkpoints
+test: true

@@ -9,5 +9,8 @@ chain_histories_per_action: 1
 fid_mode: paper
 figure_samples: 2
 # also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
-# test split is always evaluated once, at the end
+# test split is evaluated once, at the end (eval.test)
 validation: false
+# evaluate the test split at the end; a sweep runs its trials with false and tests only the trials it
+# selects, from their checkpoints
+test: true

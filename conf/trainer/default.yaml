@@ -1,7 +1,7 @@
 # Adam + the official schedule (constant lr for epochs_fix epochs, then linear decay).
 # Paper: 500 epochs; the embedded default is sized to train in a few minutes on 2 CPU cores.
 epochs: 30
-epochs_fix: 10            # constant-lr epochs; above epochs it is clamped to epochs (a warning says so)
+epochs_fix: 10            # constant-lr epochs; above epochs it is clamped to epochs before the run is hashed (a warning says so)
 lr: ${method.lr}
 grad_clip: 100.0          # max global norm, applied before the step (null disables)
 batch_size: ${dataset.train.batch_size}
