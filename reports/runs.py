@@ -2,8 +2,9 @@
 
 ``load_runs`` returns ``mlflow.search_runs``' DataFrame (columns ``run_id``, ``status``,
 ``start_time``, ``artifact_uri``, ``tags.<k>``, ``params.<k>``, ``metrics.<k>``) restricted to
-finished training runs: multirun/study parent runs (no ``dataset`` tag) and, unless asked for,
-sweep trials (tag ``study``: their loss weights vary) are left out. ``one_per_seed`` keeps the
+finished training runs: multirun/study parent runs (no ``dataset`` tag), evaluate-only runs of a
+given checkpoint (tag ``checkpoint``) and, unless asked for, sweep trials (tag ``study``: their loss
+weights vary) are left out. ``one_per_seed`` keeps the
 newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped.
 """
 
@@ -66,6 +67,8 @@ def load_runs(uri: str, experiment: str, include_sweeps: bool = False) -> pd.Dat
     keep = df[[f"tags.{t}" for t in GROUP]].notna().all(axis=1)
     if not include_sweeps and "tags.study" in df:
         keep &= df["tags.study"].isna()
+    if "tags.checkpoint" in df:  # evaluate-only runs of a given checkpoint (+checkpoint=...): not a training run
+        keep &= df["tags.checkpoint"].isna()
     return df[keep].reset_index(drop=True)
 
 

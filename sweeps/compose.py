@@ -19,8 +19,9 @@ _MISSING = object()
 
 
 def one_line(exc: BaseException) -> str:
-    """An exception's message with its line breaks folded (Hydra's messages span several lines)."""
-    return " ".join(str(exc).split()) or type(exc).__name__
+    """An exception's message with its line breaks folded (Hydra's messages span several lines; its list of
+    config search paths is dropped)."""
+    return " ".join(str(exc).split("Config search path:")[0].split()) or type(exc).__name__
 
 
 def compose(overrides: Sequence[str]) -> tuple[DictConfig, dict[str, str]]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
@@ -17,6 +18,25 @@ CONF_DIR = str(_CONF_DIR)
 FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
         "dataset.classifier.steps_per_epoch=2"]
 """Overrides of a seconds-long end-to-end run (two tiny epochs, the tiny protocol, a one-epoch classifier)."""
+
+
+def official_clone() -> Path:
+    """A clone of the official WAT repository, as a user points ``paths.official_dir`` at theirs: the
+    environment's ``WAT_OFFICIAL_DIR``, else the test fixture copy ``../shared/wat-official/WAT``."""
+    env = os.environ.get("WAT_OFFICIAL_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "wat-official" / "WAT"
+
+
+def official_dataset_files(dataset: str) -> dict[str, Path]:
+    """The official classifier files of a real dataset, found through the setting a user sets
+    (``paths.official_dir``) and :func:`wat.eval_classifier.official_files`; skips where no clone is here."""
+    from wat.eval_classifier import official_files
+
+    clone = official_clone()
+    if not clone.is_dir():
+        pytest.skip(f"no clone of the official WAT repository at {clone} (set WAT_OFFICIAL_DIR)")
+    cfg = compose_config([f"dataset={dataset}", f"paths.official_dir={clone}"])
+    return official_files(OmegaConf.to_container(cfg.dataset, resolve=True))
 
 
 def compose_cfg(overrides: list[str]) -> DictConfig:

@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import pickle
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import official_dataset_files
 from torch import Tensor
 
 from wat.eval_classifier import train_classifier
@@ -19,26 +19,12 @@ from wat.models.classifier import (
     load_gt_statistics,
 )
 
-OFFICIAL_DIMS = {  # dataset: (checkpoint, n_features, n_action, use_bn, dtype)
-    "grab": ("classifier_epoch500.p", 165, 4, False, torch.float64),
-    "ntu": ("classifier_epoch500.p", 72, 13, False, torch.float64),
-    "humanact12": ("classifier_epoch500.p", 66, 12, False, torch.float64),
-    "babel": ("classifier_epoch100.p", 60, 20, True, torch.float32),
+OFFICIAL_DIMS = {  # dataset: (n_features, n_action, use_bn, dtype)
+    "grab": (165, 4, False, torch.float64),
+    "ntu": (72, 13, False, torch.float64),
+    "humanact12": (66, 12, False, torch.float64),
+    "babel": (60, 20, True, torch.float32),
 }
-
-
-def official_dir() -> Path:
-    """The folder of the authors' classifier files (env ``WAT_OFFICIAL_DIR`` or ``../shared/wat-official``)."""
-    env = os.environ.get("WAT_OFFICIAL_DIR")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared" / "wat-official"
-
-
-def official_file(dataset: str, name: str) -> Path:
-    """A file of the official release, skipping the test when the release is not on this machine."""
-    path = official_dir() / dataset / name
-    if not path.is_file():
-        pytest.skip(f"official WAT classifier files not found at {path} (set WAT_OFFICIAL_DIR)")
-    return path
 
 
 def tiny_model(seed: int, *, use_bn: bool = False, dropout: float = 0.0, n_features: int = 4,
@@ -72,8 +58,8 @@ def official_forward(model: ActionClassifier, motion: Tensor, stop: Tensor) -> t
 
 @pytest.mark.parametrize("dataset", sorted(OFFICIAL_DIMS))
 def test_official_checkpoints_load_strictly(dataset: str) -> None:
-    name, n_features, n_action, use_bn, dtype = OFFICIAL_DIMS[dataset]
-    path = official_file(dataset, name)
+    n_features, n_action, use_bn, dtype = OFFICIAL_DIMS[dataset]
+    path = official_dataset_files(dataset)["checkpoint"]
     model = ActionClassifier.from_wat_checkpoint(path, n_action=n_action)
     assert (model.n_features, model.n_action, model.nh_rnn, model.nh_mlp) == (n_features, n_action, 128, [300, 200])
     assert model.use_bn is use_bn and model.dropout == (0.1 if use_bn else 0.0)
@@ -94,13 +80,13 @@ def test_official_checkpoints_load_strictly(dataset: str) -> None:
 
 
 def test_official_checkpoint_rejects_wrong_n_action() -> None:
-    path = official_file("grab", "classifier_epoch500.p")
+    path = official_dataset_files("grab")["checkpoint"]
     with pytest.raises(ClassifierFileError, match="4 actions, expected 5"):
         ActionClassifier.from_wat_checkpoint(path, n_action=5)
 
 
 def test_gt_statistics_are_non_centred() -> None:
-    g = load_gt_statistics(official_file("grab", "gt_features_test.npz"))
+    g = load_gt_statistics(official_dataset_files("grab")["test"])
     feats = g["feats"]
     n = len(feats)
     assert feats.shape == (400, 200) and g["mu"].shape == (200,) and g["cov"].shape == (200, 200)
@@ -115,7 +101,7 @@ def test_gt_statistics_are_non_centred() -> None:
 
 
 def test_official_grab_classify_random_input() -> None:
-    model = ActionClassifier.from_wat_checkpoint(official_file("grab", "classifier_epoch500.p"))
+    model = ActionClassifier.from_wat_checkpoint(official_dataset_files("grab")["checkpoint"])
     gen = torch.Generator().manual_seed(1)
     motion = 0.3 * torch.randn(7, 40, 165, generator=gen, dtype=torch.float64)
     stop = torch.randint(0, 40, (7,), generator=gen)

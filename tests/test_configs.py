@@ -44,7 +44,8 @@ register_resolvers()
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
-GROUPS = ("dataset", "method", "backbone", "ablation", "trainer", "eval", "tracking", "paths", "hydra/launcher")
+GROUPS = ("dataset", "method", "backbone", "ablation", "trainer", "eval", "tracking", "paths", "preset",
+          "hydra/launcher")
 REAL = ("babel", "grab", "humanact12", "ntu")
 """Datasets whose files no machine here has: composed and checked, never loaded."""
 REQUIRED = {("method", "dlow"): ["method.model.stage1_run_id=test-run"]}
@@ -286,6 +287,39 @@ def test_option_file_is_what_composes(group: str, option: str) -> None:
     assert OmegaConf.to_container(cfg[group], resolve=False) == _option_yaml(group, option)
 
 
+# -------------------------------------------------------------------------------------------------- presets
+_EVAL_PAPER = {"eval.histories_per_action": 50, "eval.chain_histories_per_action": 10}
+_PAPER_TO_RELEASED = {"dataset.sampler.step": 0.08, "method.model.smooth_squared": False,
+                      "preset.smooth_squared": False, **_EVAL_PAPER}
+_BIG = {"d_ff": 1024, "d_model": 256, "n_layer": 8, "nz": 256}
+PRESET_OFFICIAL = {  # (dataset, backbone) -> every value preset=official changes, by hand from the released code
+    ("grab", "transformer"): {**_PAPER_TO_RELEASED, "trainer.dtype": "float64", "trainer.grad_clip": None,
+                              **{f"{node}.{k}": v for node in ("dataset.transformer", "backbone.net",
+                                                                "method.model.backbone") for k, v in _BIG.items()}},
+    ("babel", "rnn"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0, "trainer.skip_step_above": 1e5,
+                       **{f"dataset.transformer.{k}": v for k, v in _BIG.items()}},
+    ("synthetic", "rnn"): {**_PAPER_TO_RELEASED, "trainer.dtype": "float64", "trainer.grad_clip": None},
+    ("synthetic_babel", "transformer"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0,
+                                         "trainer.skip_step_above": 1e5},  # the embedded sizes stay
+}
+
+
+@pytest.mark.parametrize(("dataset", "backbone"), list(PRESET_OFFICIAL))
+def test_preset_official_sets_exactly_the_released_settings(dataset: str, backbone: str) -> None:
+    from wat.tracking import flatten
+
+    def resolved(extra: list[str]) -> dict[str, Any]:
+        return flatten(OmegaConf.to_container(compose_cfg([f"dataset={dataset}", f"backbone={backbone}", *extra]),
+                                              resolve=True))
+
+    paper, released = resolved([]), resolved(["preset=official"])
+    changed = {k: released[k] for k in sorted(set(paper) | set(released)) if paper.get(k) != released.get(k)}
+    assert changed == PRESET_OFFICIAL[(dataset, backbone)]
+    # the command line still wins over the preset
+    assert resolved(["preset=official", "eval=quick", "trainer.grad_clip=7"])["trainer.grad_clip"] == 7
+    assert resolved(["preset=official", "eval=quick"])["eval.histories_per_action"] == 2
+
+
 # ------------------------------------------------------------------------------------------------- datasets
 PAPER_DATASETS = {"grab": (100, 501, 4, 25, False), "ntu": (35, 201, 13, 10, False), "babel": (30, 300, 20, 10, True)}
 """Paper Table 1 and Sec. 4.1: (min length, max length, actions, observed frames, real transitions)."""
@@ -342,7 +376,9 @@ def test_dataset_option_numbers_are_consistent(dataset: str) -> None:
         assert dataset in REAL and data_cfg["file"].startswith(r["paths"]["data_dir"] + "/")
         assert "{split}" in data_cfg["file"]
         assert data_cfg["transition_file"] is None or "{split}" in data_cfg["transition_file"]
-        assert str(data_cfg["official_classifier"]).endswith("/" + dataset)
+        oc = data_cfg["official_classifier"]  # a folder of the official repository's clone, in its own layout
+        assert oc["dir"] == f"{r['paths']['official_dir']}/results/{dataset}_act_classifier"
+        assert oc["epoch"] == (100 if dataset == "babel" else 500)
     else:
         assert dataset not in REAL and data_cfg["file"] is None and data_cfg["transition_file"] is None
         spec = synthetic_spec(data_cfg)

@@ -15,7 +15,7 @@ from conftest import FAST, compose_cfg
 
 from wat.data.dataset import DataError
 from wat.run import check_eval, prepare, run_dir_for
-from wat.train import CHECKPOINT, Trainer
+from wat.train import CHECKPOINT, NonFiniteLossError, Trainer
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +113,11 @@ def test_unreadable_checkpoint_in_the_run_directory(tmp_path: Path, data_dir: Pa
 
 def test_missing_official_classifier_folder(tmp_path: Path, data_dir: Path) -> None:
     # tracking=none: a new sqlite store costs seconds, and the test above already checks the FAILED run
-    p = _cli(_args(tmp_path, data_dir, ["tracking=none", f"dataset.official_classifier={tmp_path / 'nope'}"]), tmp_path)
-    _fails_with(p, tmp_path, (str(tmp_path / "nope"), "dataset.official_classifier"), only=False)
+    folder = tmp_path / "nope" / "results" / "x_act_classifier"
+    p = _cli(_args(tmp_path, data_dir, ["tracking=none", f"dataset.official_classifier={{dir:{folder},epoch:500}}"]),
+             tmp_path)
+    _fails_with(p, tmp_path, (str(folder), "paths.official_dir (WAT_OFFICIAL_DIR) must name a clone",
+                              f"git clone https://github.com/wei-mao-2019/WAT {tmp_path / 'nope'}"), only=False)
     assert not (tmp_path / "out" / "runs").exists()  # found before training, not after
 
 
@@ -127,7 +130,8 @@ def test_epochs_below_epochs_fix_is_clamped_with_a_warning(tmp_path: Path, data_
 
 
 def _trainer_kw(**kw: object) -> dict:
-    return {"epochs": 2, "epochs_fix": 1, "lr": 1e-3, "grad_clip": None, "batch_size": 4, "samples_per_epoch": 8,
+    return {"epochs": 2, "epochs_fix": 1, "lr": 1e-3, "grad_clip": None, "skip_step_above": None, "batch_size": 4,
+            "samples_per_epoch": 8,
             "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "dtype": "float32", "threads": None,
             "progress": False, **kw}
 
@@ -139,6 +143,49 @@ def _trainer_kw(**kw: object) -> dict:
 def test_trainer_names_the_bad_field(field: str, value: object) -> None:
     with pytest.raises(DataError, match=rf"^trainer\.{field} must be "):
         Trainer(**_trainer_kw(**{field: value}))
+
+
+class _Batch:
+    size = 1
+
+    def to(self, dtype: torch.dtype) -> _Batch:
+        return self
+
+
+class _Sampler:
+    def sample(self, batch_size: int, rng: object) -> _Batch:
+        return _Batch()
+
+
+class _Scripted(torch.nn.Module):
+    """Loss (w - 1)^2 scaled by the next factor of ``scales`` (NaN, 1e6, ...): one per step."""
+
+    def __init__(self, scales: list[float]) -> None:
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(()))
+        self.scales = list(scales)
+
+    def loss(self, batch: object, generator: object) -> tuple[torch.Tensor, dict]:
+        return self.scales.pop(0) * (self.w - 1.0) ** 2, {}
+
+
+@pytest.mark.parametrize(("scales", "skipped"), [([1.0, float("nan"), 1.0, 1e6], 2), ([1.0] * 4, 0)])
+def test_skip_step_above_skips_bad_steps_like_the_official_babel_script(scales: list[float], skipped: int) -> None:
+    """Official BABEL: clip at 200 before the step, skip a step whose loss or gradient norm is NaN/Inf/> 1e5."""
+    kw = _trainer_kw(epochs=1, epochs_fix=0, lr=0.1, batch_size=1, samples_per_epoch=4, grad_clip=200.0,
+                     skip_step_above=1e5)
+    model = _Scripted(scales)
+    metrics = Trainer(**kw)._train_epoch(model, torch.optim.SGD(model.parameters(), lr=0.1), _Sampler(), 0, 0)
+    assert metrics["skipped_steps"] == skipped
+    w = 0.0
+    for s in scales:  # SGD by hand over the steps that were taken: grad = 2 s (w - 1)
+        if s == s and s * (w - 1) ** 2 <= 1e5 and abs(2 * s * (w - 1)) <= 1e5:
+            w -= 0.1 * min(1.0, 200.0 / abs(2 * s * (w - 1))) * 2 * s * (w - 1)
+    assert float(model.w) == pytest.approx(w, rel=1e-6)
+    with pytest.raises(NonFiniteLossError, match="epoch 0, step 1"):  # without the option a NaN stops the run
+        m = _Scripted([1.0, float("nan"), 1.0, 1.0])
+        Trainer(**{**kw, "skip_step_above": None})._train_epoch(m, torch.optim.SGD(m.parameters(), lr=0.1),
+                                                                 _Sampler(), 0, 0)
 
 
 def test_trainer_refuses_epochs_fix_above_epochs() -> None:

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
-from conftest import ramp, write_official
+from conftest import official_dataset_files, ramp, write_official
 
 from wat.data.candidates import build_candidates
 from wat.data.dataset import MotionDataset
@@ -16,8 +15,6 @@ from wat.evaluate import evaluate, evaluate_chains, evaluate_seed, showcase
 from wat.metrics import frechet_distance
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
-
-OFFICIAL = Path(os.environ.get("WAT_OFFICIAL_DIR", Path(__file__).resolve().parents[2] / "shared" / "wat-official"))
 
 
 class Scripted(Predictor):
@@ -126,12 +123,11 @@ def test_showcase_is_one_fixed_history_for_every_label(test_split: MotionDataset
     np.testing.assert_allclose(a["chain"][1, 0, 0], a["chain"][0, 0, stop1 - 1] + [0.1, 0.0])
 
 
-@pytest.mark.skipif(not OFFICIAL.is_dir(), reason=f"official WAT files not found at {OFFICIAL}")
 def test_paper_fid_reproduces_the_official_value() -> None:
     from wat.models.classifier import load_gt_statistics
 
-    tr = load_gt_statistics(OFFICIAL / "grab" / "gt_features_train.npz")
-    te = load_gt_statistics(OFFICIAL / "grab" / "gt_features_test.npz")
+    files = official_dataset_files("grab")
+    tr, te = load_gt_statistics(files["train"]), load_gt_statistics(files["test"])
     # official utils/fid.py on these two files (docs/performance.md, "Official FID"): 116.4589830151
     assert frechet_distance(tr["mu"], tr["cov"], te["mu"], te["cov"]) == pytest.approx(116.4589830151, rel=1e-8)
     assert frechet_distance(tr["mu"], tr["cov"], tr["mu"], tr["cov"]) == pytest.approx(0.0, abs=1e-6)

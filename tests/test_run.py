@@ -329,3 +329,20 @@ def test_multirun_parent_fails_when_a_child_fails_and_the_others_still_run(tmp_p
     assert list(parent["status"]) == ["FAILED"]
     children = runs[runs["tags.kind"] != "multirun"]  # the bad job failed before a run was opened
     assert list(children["status"]) == ["FINISHED"] and list(children["params.trainer.lr"]) == ["0.001"]
+
+
+def test_epochs_between_checkpoints_are_logged_once_after_an_interrupt(tmp_path: Path) -> None:
+    """checkpoint_every=3: an interrupt at epoch 3 loses epoch 3 (after the last checkpoint); the resume trains and
+    logs it again, so the history has every epoch exactly once."""
+    extra = ["trainer.epochs=5", "trainer.epochs_fix=0", "trainer.checkpoint_every=3"]
+
+    def interrupt(epoch: int, metrics: object) -> None:
+        if epoch == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(_cfg(tmp_path, extra), callbacks=[interrupt])
+    (run_id,) = _runs(tmp_path)["run_id"]
+    assert sorted(h.step for h in _client(tmp_path).get_metric_history(run_id, "train_loss")) == [0, 1, 2]
+    run(_cfg(tmp_path, extra))
+    assert sorted(h.step for h in _client(tmp_path).get_metric_history(run_id, "train_loss")) == [0, 1, 2, 3, 4]

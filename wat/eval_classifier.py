@@ -3,8 +3,9 @@
 Two sources, chosen by the dataset config:
 
 * ``dataset.official_classifier`` set (the real datasets): the authors' checkpoint
-  ``classifier_epochN.p`` and their GT statistics ``gt_features_{train,test}.npz`` are loaded from
-  that folder (by default ``<paths.official_dir>/<dataset>``, environment ``WAT_OFFICIAL_DIR``), so a
+  ``models/vae_0500.p`` and their GT statistics ``results/epo500_seed0_{train,test}.npz`` (BABEL:
+  epoch 100) are read in place from ``results/<dataset>_act_classifier`` of a clone of the official
+  repository (``paths.official_dir``, environment ``WAT_OFFICIAL_DIR``; :func:`official_files`), so a
   user with the real data gets the paper's exact Acc/FID network.
 * otherwise (the embedded presets): a classifier of the official architecture
   (:class:`wat.models.classifier.ActionClassifier`) is trained on the ground-truth training motions by
@@ -152,30 +153,41 @@ def _gt_features(model: ActionClassifier, dataset: MotionDataset, max_len: int) 
     return feats, 100.0 * accuracy(logits, label)
 
 
+OFFICIAL_REPO = "https://github.com/wei-mao-2019/WAT"
+"""The official repository, whose clone ``paths.official_dir`` names (``WAT_OFFICIAL_DIR``)."""
+
+
 def official_files(data_cfg: Mapping[str, Any]) -> dict[str, Path] | None:
     """The authors' classifier checkpoint and GT statistics named by ``dataset.official_classifier``.
 
-    None when the dataset has no official classifier (ours is trained and cached instead). Checked
-    before a run trains, so a missing folder or file costs no training time.
+    ``official_classifier`` is ``{dir, epoch}``: a folder ``results/<dataset>_act_classifier`` of a clone
+    of the official repository (``paths.official_dir``) and the epoch of its files, read in the
+    repository's own layout: ``<dir>/models/vae_<epoch:04d>.p`` and
+    ``<dir>/results/epo<epoch>_seed0_{train,test}.npz``. None when the dataset has no official
+    classifier (ours is trained and cached instead). Checked before a run trains.
 
     Returns:
         ``{"checkpoint": ..., "train": ..., "test": ...}`` (the GT statistics of each split).
 
     Raises:
-        DataError: the folder or one of its files is missing (one line naming it and the setting).
+        DataError: the folder or one of its files is missing (one line naming it, the setting and what to clone).
     """
-    if not data_cfg.get("official_classifier"):
+    node = data_cfg.get("official_classifier")
+    if not node:
         return None
-    folder = Path(str(data_cfg["official_classifier"])).expanduser().resolve()
-    ckpts = sorted(folder.glob("classifier_epoch*.p"))
-    if not ckpts:
-        raise DataError(f"{folder}: no classifier_epoch*.p (the official WAT classifier); set "
-                        "dataset.official_classifier or WAT_OFFICIAL_DIR")
-    files = {"checkpoint": ckpts[-1], **{split: folder / f"gt_features_{split}.npz" for split in ("train", "test")}}
+    if not isinstance(node, Mapping) or set(node) != {"dir", "epoch"} or not isinstance(node["epoch"], int):
+        raise DataError(f"dataset.official_classifier must be {{dir: <folder>, epoch: <int>}} or null, got {node!r}")
+    folder, epoch = Path(str(node["dir"])).expanduser().resolve(), int(node["epoch"])
+    clone = folder.parent.parent
+    if not folder.is_dir():
+        raise DataError(f"{folder}: not found; paths.official_dir (WAT_OFFICIAL_DIR) must name a clone of "
+                        f"{OFFICIAL_REPO} (git clone {OFFICIAL_REPO} {clone}), which has results/{folder.name}")
+    files = {"checkpoint": folder / "models" / f"vae_{epoch:04d}.p",
+             **{split: folder / "results" / f"epo{epoch}_seed0_{split}.npz" for split in ("train", "test")}}
     for path in files.values():
         if not path.is_file():
-            raise DataError(f"{path}: missing (the official GT statistics); set dataset.official_classifier "
-                            "or WAT_OFFICIAL_DIR to a complete folder")
+            raise DataError(f"{path}: missing from the clone of the official repository at {clone}; it is "
+                            f"{path.relative_to(clone)} in {OFFICIAL_REPO} (restore it: git -C {clone} checkout .)")
     return files
 
 

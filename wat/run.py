@@ -15,6 +15,7 @@ import logging
 import os
 import subprocess
 import sys
+import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +34,7 @@ from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
 from wat.eval_classifier import EvalClassifier, load_eval_classifier, official_files, with_reference
 from wat.evaluate import evaluate, showcase
-from wat.files import atomic_write
+from wat.files import atomic_write, file_sha256
 from wat.models.predictor import Predictor
 from wat.rng import torch_global_seed
 from wat.tracking import (
@@ -158,6 +159,12 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
         OmegaConf.update(cfg, f"paths.{k}", v)
     # one explicit store for everything in this run (a method that loads another run's checkpoint included)
     OmegaConf.update(cfg, "tracking.uri", tracking_uri(OmegaConf.to_container(cfg.tracking), paths["output_dir"]))
+    if cfg.get("checkpoint") is not None:  # an evaluate-only run: the file (path and content) is part of its identity
+        ck = Path(str(cfg.checkpoint)).expanduser().resolve()
+        if not ck.is_file():
+            raise DataError(f"checkpoint={cfg.checkpoint}: no such file (an official vae_NNNN.p or a run's last.pt)")
+        OmegaConf.update(cfg, "checkpoint", str(ck))
+        OmegaConf.update(cfg, "checkpoint_sha256", file_sha256(ck), force_add=True)
     if not cfg.method.train_on_pseudo_transitions:
         OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
     epochs, fix = cfg.trainer.get("epochs"), cfg.trainer.get("epochs_fix")
@@ -172,9 +179,12 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
 
 def make_tags(cfg: DictConfig, chash: str, extra: Mapping[str, str] | None) -> dict[str, str]:
     """The MLflow tags every run carries (what ``reports`` selects runs by), plus ``extra``."""
+    evaluated = {"checkpoint": str(cfg.checkpoint), "checkpoint_sha256": str(cfg.checkpoint_sha256)} \
+        if cfg.get("checkpoint") is not None else {}
     return {"dataset": cfg.dataset.name, "method": cfg.method.name, "backbone": cfg.backbone.name,
             "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
-            "overrides": " ".join(_cli_overrides())[:5000], **{k: str(v) for k, v in (extra or {}).items()}}
+            "overrides": " ".join(_cli_overrides())[:5000], **evaluated,
+            **{k: str(v) for k, v in (extra or {}).items()}}
 
 
 def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_run_id: str | None,
@@ -247,6 +257,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
     run_tags = make_tags(cfg, chash, tags)
+    evaluate_only = resolved.get("checkpoint") is not None
     if (rdir / "metrics.json").exists():
         metrics = json.loads((rdir / "metrics.json").read_text())
         run_id = record_finished(resolved, run_tags, rdir, metrics, parent_run_id)
@@ -265,7 +276,8 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         model = instantiate(cfg.method.model)
     meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
             "horizon": data.sampler.horizon, "train_sequences": len(data.train),
-            "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test)}
+            "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test),
+            "overrides": run_tags["overrides"]}
     n_params = sum(p.numel() for p in model.parameters())
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, run_tags, n_params, data.sampler.horizon,
              data.sampler.step)
@@ -280,8 +292,13 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         meta["mlflow_run_id"] = tracker.run_id  # kept with every checkpoint
         tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
-                          val_sampler=data.val_sampler, callbacks=callbacks)
+        if evaluate_only:  # +checkpoint=...: the weights of a file, no training
+            load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype)
+            rdir.mkdir(parents=True, exist_ok=True)
+            fit = {"final": {}}
+        else:
+            fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
+                              val_sampler=data.val_sampler, callbacks=callbacks)
         classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                           eval_cfg["fid_mode"] == "standard", tracker)
         stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
@@ -297,9 +314,11 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             scores.update(test_scores)
         scores = {"params": float(n_params), **scores, **table1_statistics(data.training_split, data.test),
                   "data_val": float(0 if data.val is None else len(data.val))}
-        tracker.log_metrics(scores, step=trainer.epochs)  # per-epoch training values were logged by the trainer
+        # per-epoch training values were logged by the trainer
+        tracker.log_metrics(scores, step=0 if evaluate_only else trainer.epochs)
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
-        tracker.log_artifact(rdir / CHECKPOINT)
+        if not evaluate_only:
+            tracker.log_artifact(rdir / CHECKPOINT)
         if samples is not None:
             tracker.log_artifact(samples)
         mark_finished(rdir, metrics)
@@ -348,6 +367,37 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
                                       eval_cfg["fid_mode"] == "standard", NullTracker())
     stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
     return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
+
+
+def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtype: torch.dtype) -> None:
+    """Put the weights of ``path`` into the config's model, for an evaluate-only run (``+checkpoint=PATH``).
+
+    Two kinds of file: a run's ``last.pt`` (ours: the trained config's ``dataset``, ``method`` and
+    ``backbone`` names must be this config's, then a strict ``load_state_dict``), or the authors'
+    ``vae_NNNN.p`` (:func:`wat.models.official.load_official_wat`: strict, shapes checked).
+
+    Raises:
+        DataError: one line naming the file and what does not fit.
+    """
+    from wat.models.official import load_official_wat
+
+    model.to(dtype=dtype)
+    if not zipfile.is_zipfile(path):  # not a torch.save file: the official pickle format
+        load_official_wat(path, model)
+        return
+    ck = load_checkpoint(path)
+    trained = ck["meta"].get("config") or {}
+    for group in ("dataset", "method", "backbone"):
+        was, now = (trained.get(group) or {}).get("name"), resolved[group]["name"]
+        if was is not None and was != now:
+            raise DataError(f"checkpoint={path}: trained with {group}={was}, this run has {group}={now}; pass the "
+                            f"overrides it was trained with (its tag overrides: {ck['meta'].get('overrides', '?')})")
+    try:
+        model.load_state_dict(ck["model"], strict=True)
+    except RuntimeError as exc:
+        raise DataError(f"checkpoint={path}: its weights do not fit this config's model "
+                        f"({_one_line(str(exc))[:300]}); pass the overrides it was trained with") from None
+    model.eval()
 
 
 def resolve_stage1(cfg: DictConfig, resolved: dict[str, Any], parent_run_id: str | None

@@ -332,6 +332,31 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Within the block, SIGINT and SIGTERM are held, then delivered at its end to the usual handlers.
+
+    For what must happen together or not at all: the trainer writes an epoch's checkpoint and logs that
+    epoch inside it, so an interrupted run never resumes after an epoch it did not log (a gap in the
+    metric history) nor logs an epoch twice. A no-op outside the main thread.
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, frame: held.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if held:
+            signal.raise_signal(held[0])
+
+
 class MultirunParentCallback(Callback):
     """Hydra callback: one MLflow parent run per multirun, every job nested under it.
 

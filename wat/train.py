@@ -9,7 +9,9 @@
   from the same pair for dropout (:func:`wat.rng.torch_global_seed`). So resuming at an epoch
   boundary replays exactly what an uninterrupted run does.
 * Checkpoints every ``checkpoint_every`` epochs and at the end, written atomically; re-running the
-  same run directory resumes from the last one and ends with bitwise-identical weights on CPU.
+  same run directory resumes from the last one and ends with bitwise-identical weights on CPU. The
+  tracker receives the epochs' metrics with their checkpoint (Ctrl-C and SIGTERM wait for both), so a
+  resumed run's metric history has every epoch exactly once.
 * A non-finite loss stops training with :class:`NonFiniteLossError` naming the epoch and step.
 
 The evaluation classifier's training loop (:func:`wat.eval_classifier.train_classifier`) reuses
@@ -21,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from functools import partial
 from pathlib import Path
@@ -35,7 +38,7 @@ from wat.data.training_sampler import TrainingSampler
 from wat.files import atomic_write
 from wat.models.predictor import Predictor
 from wat.rng import derive_seed, torch_global_seed
-from wat.tracking import Tracker
+from wat.tracking import Tracker, signals_deferred
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +72,9 @@ def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
     Raises:
         DataError: the file is not a readable checkpoint (truncated, corrupt, or not ours), one line naming it.
     """
+    if not zipfile.is_zipfile(path):  # what torch.save writes; anything else (truncated, corrupt) fails here
+        raise DataError(f"{path}: not a readable checkpoint (not a torch.save file: truncated or corrupt?); delete "
+                        "it to train this run from scratch")
     try:
         ck = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as exc:  # torch raises RuntimeError, pickle.UnpicklingError, EOFError, ... for a bad file
@@ -114,6 +120,9 @@ class Trainer:
             ``epochs`` (a warning says so), so ``trainer.epochs=N`` alone works for any ``N >= 1``.
         lr: initial Adam learning rate.
         grad_clip: max global gradient norm (clipped before the step); None disables.
+        skip_step_above: skip a step (no update, left out of the epoch's means, counted as ``skipped_steps``)
+            whose loss or pre-clip gradient norm is NaN, Inf or above this value, as the official BABEL
+            script does with 1e5; None (default) never skips (a NaN/Inf loss stops the run).
         batch_size: histories per batch (rows per batch are more: pseudo transitions are added).
         samples_per_epoch: histories per epoch; ``samples_per_epoch // batch_size`` steps.
         checkpoint_every: checkpoint period in epochs (and always at the end).
@@ -127,7 +136,8 @@ class Trainer:
         DataError: a field out of range or of the wrong type (one line: ``trainer.<field> must be ...``).
     """
 
-    def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None, batch_size: int,
+    def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None,
+                 skip_step_above: float | None, batch_size: int,
                  samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, dtype: str,
                  threads: int | None, progress: bool) -> None:
         def bad(field: str, rule: str, value: Any) -> DataError:
@@ -148,6 +158,8 @@ class Trainer:
             raise bad("lr", "a number > 0", lr)
         if grad_clip is not None and (not number(grad_clip) or grad_clip <= 0):
             raise bad("grad_clip", "a number > 0 or null", grad_clip)
+        if skip_step_above is not None and (not number(skip_step_above) or skip_step_above <= 0):
+            raise bad("skip_step_above", "a number > 0 or null", skip_step_above)
         if not isinstance(dtype, str) or dtype not in DTYPES:
             raise bad("dtype", f"one of {sorted(DTYPES)}", dtype)
         if threads is not None and (not integer(threads) or threads < 1):
@@ -160,6 +172,7 @@ class Trainer:
         self.epochs_fix = epochs_fix
         self.lr = lr
         self.grad_clip = grad_clip
+        self.skip_step_above = skip_step_above
         self.batch_size = batch_size
         self.steps = max(1, samples_per_epoch // batch_size)
         self.checkpoint_every = checkpoint_every
@@ -184,26 +197,39 @@ class Trainer:
         sums: dict[str, float] = {}
         t_sample = t_step = 0.0
         grad_norm = 0.0
-        rows = 0
+        rows = skipped = 0
         with torch_global_seed(es):  # dropout
             for step in range(self.steps):
                 t0 = time.perf_counter()
                 batch = sampler.sample(self.batch_size, rng).to(dtype=self.dtype)
                 t1 = time.perf_counter()
                 total, terms = model.loss(batch, gen)
-                check_finite(total, epoch, step, terms)
-                opt.zero_grad(set_to_none=True)
-                total.backward()
-                if self.grad_clip is not None:
-                    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip))
-                opt.step()
+                skip = self.skip_step_above is not None and not bool(total.abs() <= self.skip_step_above)
+                if not skip:
+                    check_finite(total, epoch, step, terms)
+                    opt.zero_grad(set_to_none=True)
+                    total.backward()
+                    if self.grad_clip is not None:
+                        norm = torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)  # pre-clip norm
+                        skip = self.skip_step_above is not None and not bool(norm <= self.skip_step_above)
+                        grad_norm = float(norm)
                 t_sample += t1 - t0
+                if skip:  # the loss or gradient norm is NaN, Inf or too large: no step, left out of the means
+                    opt.zero_grad(set_to_none=True)
+                    skipped += 1
+                    t_step += time.perf_counter() - t1
+                    continue
+                opt.step()
                 t_step += time.perf_counter() - t1
                 rows += batch.size
                 for k, v in {"loss": total.detach(), **terms}.items():
                     sums[k] = sums.get(k, 0.0) + float(v)
-        metrics = {f"train_{k}": v / self.steps for k, v in sums.items()}
-        metrics.update(grad_norm=grad_norm, rows_per_step=rows / self.steps,
+        done = max(self.steps - skipped, 1)
+        metrics = {f"train_{k}": v / done for k, v in sums.items()}
+        if skipped == self.steps:
+            raise NonFiniteLossError(f"epoch {epoch}: all {self.steps} steps skipped (loss or gradient norm NaN, Inf "
+                                     f"or above trainer.skip_step_above={self.skip_step_above})")
+        metrics.update(grad_norm=grad_norm, rows_per_step=rows / done, skipped_steps=float(skipped),
                        sampler_share=t_sample / max(t_sample + t_step, 1e-12),
                        seconds_per_step=(t_sample + t_step) / self.steps)
         return metrics
@@ -232,7 +258,7 @@ class Trainer:
             sampler: training batches.
             seed: the run's seed.
             run_dir: where checkpoints go.
-            tracker: receives per-epoch metrics (one batched call per epoch).
+            tracker: receives per-epoch metrics (one batched call per epoch, sent with each checkpoint).
             meta: stored in every checkpoint (resolved config, config hash, data statistics, git SHA).
             val_sampler: batches of the validation loss (None disables it).
             callbacks: called after every epoch with ``(epoch, metrics)`` (e.g. an Optuna pruner).
@@ -261,6 +287,7 @@ class Trainer:
         bar = tqdm(range(start, self.epochs), initial=start, total=self.epochs, desc="train", unit="epoch",
                    disable=None if self.progress else True, dynamic_ncols=True)
         t_run = time.perf_counter()
+        unlogged: list[tuple[int, dict[str, float]]] = []  # epochs since the last checkpoint
         for epoch in bar:
             metrics = self._train_epoch(model, opt, sampler, seed, epoch)
             lr = metrics["lr"] = opt.param_groups[0]["lr"]
@@ -268,11 +295,16 @@ class Trainer:
             if val_sampler is not None and self.val_every and (epoch + 1) % self.val_every == 0:
                 metrics.update(self.validate(model, val_sampler, seed))
             history.append({"epoch": epoch, **metrics})
+            unlogged.append((epoch, metrics))
             if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:
-                # before the epoch is logged and the callbacks run (a pruner may stop the run there): a
-                # resumed run starts after the last epoch it logged, so its metric history has no repeats
-                atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
-            tracker.log_metrics(metrics, step=epoch)
+                # the epochs since the last checkpoint are logged with it, together or not at all (Ctrl-C and
+                # SIGTERM wait), before the callbacks run (a pruner may stop the run there): a resumed run
+                # starts right after the last epoch it logged, so its metric history has no gaps and no repeats
+                with signals_deferred():
+                    atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
+                    for e, m in unlogged:
+                        tracker.log_metrics(m, step=e)
+                unlogged.clear()
             done = epoch + 1 - start
             eta = (time.perf_counter() - t_run) / done * (self.epochs - epoch - 1)
             bar.set_postfix(loss=f"{metrics['train_loss']:.4g}", eta=f"{eta:.0f}s")

@@ -33,6 +33,18 @@ rnn:
   nz: 256
   nh_rnn: 256
   nh_mlp: [512, 256]
-official_classifier: ${paths.official_dir}/babel
+# The authors' evaluation classifier and ground-truth statistics, read in place from a clone of the official
+# repository (paths.official_dir): <dir>/models/vae_0100.p, <dir>/results/epo100_seed0_{train,test}.npz
+transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes (the official ones: preset=official)
+# What the released code does on babel (preset=official applies it; docs/deviations.md): its dtype, its clipping
+# and step skipping, its transformer sizes (width 256, 8 layers, feed-forward 1024)
+official:
+  dtype: float32
+  grad_clip: 200.0
+  skip_step_above: 1.0e+5
+  transformer: {nz: 256, d_model: 256, n_layer: 8, d_ff: 1024}
+official_classifier:
+  dir: ${paths.official_dir}/results/babel_act_classifier
+  epoch: 100
 rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: true, dropout: 0.1, epochs: 100, epochs_fix: 20, steps_per_epoch: 78, batch_size: 64, lr: 2.0e-3, seed: 0}

@@ -32,6 +32,18 @@ rnn:
   nz: 128
   nh_rnn: 128
   nh_mlp: [300, 200]
-official_classifier: ${paths.official_dir}/humanact12
+# The authors' evaluation classifier and ground-truth statistics, read in place from a clone of the official
+# repository (paths.official_dir): <dir>/models/vae_0500.p, <dir>/results/epo500_seed0_{train,test}.npz
+transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes (the official ones: preset=official)
+# What the released code does on humanact12 (preset=official applies it; docs/deviations.md): its dtype, its clipping
+# and step skipping, its transformer sizes (width 256, 8 layers, feed-forward 1024)
+official:
+  dtype: float64
+  grad_clip: null
+  skip_step_above: null
+  transformer: {nz: 256, d_model: 256, n_layer: 8, d_ff: 1024}
+official_classifier:
+  dir: ${paths.official_dir}/results/humanact12_act_classifier
+  epoch: 500
 rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 500, epochs_fix: 100, steps_per_epoch: 8, batch_size: 128, lr: 2.0e-3, seed: 0}

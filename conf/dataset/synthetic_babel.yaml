@@ -50,6 +50,14 @@ rnn:
   nz: 128
   nh_rnn: 128
   nh_mlp: [300, 200]
+transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes
+# preset=official on this preset: the released code's BABEL settings (dtype, clipping, step skipping); the
+# transformer keeps the sizes above (the official 256-wide, 8-layer stacks are sized for the real data)
+official:
+  dtype: float32
+  grad_clip: 200.0
+  skip_step_above: 1.0e+5
+  transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}
 official_classifier: null
 rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: true, dropout: 0.1, epochs: 30, epochs_fix: 10, steps_per_epoch: 10, batch_size: 64, lr: 2.0e-3, seed: 0}

@@ -46,6 +46,14 @@ rnn:
   nz: 128
   nh_rnn: 128
   nh_mlp: [300, 200]
+transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes
+# preset=official on this preset: the released code's NTU settings (dtype, clipping, step skipping); the
+# transformer keeps the sizes above (the official 256-wide, 8-layer stacks are sized for the real data)
+official:
+  dtype: float64
+  grad_clip: null
+  skip_step_above: null
+  transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}
 official_classifier: null
 rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
 classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 30, epochs_fix: 10, steps_per_epoch: 10, batch_size: 64, lr: 2.0e-3, seed: 0}

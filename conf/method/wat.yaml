@@ -9,5 +9,5 @@ model:
   weights: ${dataset.weights.${backbone.name}}   # {rec, smooth, last, kl}: λ per dataset and backbone
   smooth_length: 10        # L (official smooth_N)
   smooth_basis: 5          # M (official dct_n)
-  smooth_squared: true     # paper eq. 4; the official code uses the non-squared norm (false)
+  smooth_squared: ${preset.smooth_squared}   # paper eq. 4: true; the released code: false (preset=official)
   rec_reduction: ${dataset.rec_reduction}

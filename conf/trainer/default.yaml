@@ -4,6 +4,7 @@ epochs: 30
 epochs_fix: 10            # constant-lr epochs; above epochs it is clamped to epochs before the run is hashed (a warning says so)
 lr: ${method.lr}
 grad_clip: 100.0          # max global norm, applied before the step (null disables)
+skip_step_above: null      # skip steps whose loss / gradient norm is NaN, Inf or above it (official BABEL: 1e5)
 batch_size: ${dataset.train.batch_size}
 samples_per_epoch: ${dataset.train.samples_per_epoch}
 checkpoint_every: 5

@@ -13,7 +13,8 @@ Architecture (the official "perception" network, ``models/motion_pred.py``):
   ``nh_mlp[-1]`` = 200) is the perception feature used for FID;
 * ``c_out``: ``Linear(nh_mlp[-1] -> n_action)``; softmax of it = class probabilities, argmax = Acc.
 
-Official checkpoint layouts (``classifier_epochN.p``, a plain ``pickle.dump`` of
+Official checkpoint layouts (``results/<dataset>_act_classifier/models/vae_0500.p``, BABEL ``vae_0100.p``,
+in a clone of the official repository: a plain ``pickle.dump`` of
 ``{'model_dict': state_dict, 'meta': {'std': None, 'mean': None}}``, *not* a ``torch.save`` file):
 
 * GRAB / NTU / HumanAct12: ``c_mlp.affine_layers.{i}.{weight,bias}`` (each layer a bare ``Linear``), float64;
@@ -44,6 +45,7 @@ __all__ = [
     "ClassifierFileError",
     "classify",
     "load_gt_statistics",
+    "official_state_dict",
 ]
 
 _BABEL_DROPOUT = 0.1
@@ -53,7 +55,7 @@ _MLP_KEY = re.compile(r"^c_mlp\.affine_layers\.(\d+)\.(0\.)?weight$")
 
 
 class ClassifierFileError(DataError):
-    """A missing or malformed classifier checkpoint or GT-statistics file (one-line message)."""
+    """A missing or malformed official file (classifier or WAT checkpoint, GT statistics), one-line message."""
 
 
 def _one_line(exc: BaseException) -> str:
@@ -191,7 +193,7 @@ class ActionClassifier(nn.Module):
 
     @classmethod
     def from_wat_checkpoint(cls, path: str | Path, *, n_action: int | None = None) -> ActionClassifier:
-        """Load an official ``classifier_epochN.p`` checkpoint strictly, inferring every dim from it.
+        """Load an official classifier checkpoint (``vae_0500.p``) strictly, inferring every dim from it.
 
         Warning:
             The official checkpoints are Python pickles (and ``torch.save`` files are too): unpickling
@@ -216,7 +218,7 @@ class ActionClassifier(nn.Module):
                 form the official architecture.
         """
         path = Path(path)
-        sd = _state_dict_from_file(path)
+        sd = official_state_dict(path)
         dims = _infer_dims(sd, path)
         if n_action is not None and n_action != dims["n_action"]:
             raise ClassifierFileError(f"{path}: checkpoint has {dims['n_action']} actions, expected {n_action}")
@@ -227,12 +229,12 @@ class ActionClassifier(nn.Module):
         missing = sorted(set(expected) - set(sd))
         unexpected = sorted(set(sd) - set(expected))
         if missing or unexpected:
-            raise ClassifierFileError(f"{path}: state dict does not match the official classifier layout "
-                                      f"(missing keys: {_short(missing)}; unexpected keys: {_short(unexpected)})")
+            raise ClassifierFileError(f"{path}: state dict does not match the official classifier layout (missing "
+                                      f"keys: {short_list(missing)}; unexpected keys: {short_list(unexpected)})")
         bad = [f"{k} {tuple(sd[k].shape)} != {tuple(v.shape)}" for k, v in expected.items()
                if tuple(sd[k].shape) != tuple(v.shape)]
         if bad:
-            raise ClassifierFileError(f"{path}: unexpected tensor shapes: {_short(bad)}")
+            raise ClassifierFileError(f"{path}: unexpected tensor shapes: {short_list(bad)}")
         model = model.to_empty(device="cpu").to(dtype=dtype)
         try:
             model.load_state_dict(sd, strict=True)
@@ -241,7 +243,7 @@ class ActionClassifier(nn.Module):
         return model.eval()
 
 
-def _short(items: list[str], n: int = 4) -> str:
+def short_list(items: list[str], n: int = 4) -> str:
     """Comma-separated list, truncated after ``n`` items."""
     if not items:
         return "none"
@@ -249,11 +251,15 @@ def _short(items: list[str], n: int = 4) -> str:
     return head if len(items) <= n else f"{head}, ... ({len(items)} in all)"
 
 
-def _state_dict_from_file(path: Path) -> dict[str, Tensor]:
-    """The ``model_dict`` of a checkpoint file (plain pickle or ``torch.save``), validated to be tensors."""
+def official_state_dict(path: Path) -> dict[str, Tensor]:
+    """The ``model_dict`` of an official checkpoint file (the classifiers' and WAT's ``vae_NNNN.p``).
+
+    The official files are plain pickles of ``{"model_dict": state_dict, "meta": ...}``; a ``torch.save``
+    file holding the same dict is read too. The state dict is validated to be tensors.
+    """
     if not path.is_file():
-        raise ClassifierFileError(f"classifier checkpoint not found: {path} (the official files are "
-                                  "classifier_epochN.p in the WAT release; pass their path)")
+        raise ClassifierFileError(f"checkpoint not found: {path} (the official files are "
+                                  "results/<name>/models/vae_NNNN.p in a clone of the WAT repository)")
     try:
         if zipfile.is_zipfile(path):
             obj: Any = torch.load(path, map_location="cpu", weights_only=False)
@@ -265,7 +271,8 @@ def _state_dict_from_file(path: Path) -> dict[str, Tensor]:
     except Exception as exc:  # unpickling raises many types; report them all the same way
         raise ClassifierFileError(f"{path}: not a readable checkpoint ({_one_line(exc)})") from exc
     if not isinstance(obj, Mapping) or "model_dict" not in obj:
-        what = f"a dict with keys {_short(sorted(map(str, obj)))}" if isinstance(obj, Mapping) else type(obj).__name__
+        what = (f"a dict with keys {short_list(sorted(map(str, obj)))}" if isinstance(obj, Mapping)
+                else type(obj).__name__)
         raise ClassifierFileError(f"{path}: not a WAT checkpoint (expected a dict with 'model_dict', got {what})")
     meta = obj.get("meta")
     if isinstance(meta, Mapping) and any(meta.get(k) is not None for k in ("mean", "std")):
@@ -305,7 +312,7 @@ def _infer_dims(sd: Mapping[str, Tensor], path: Path) -> dict[str, Any]:
 
 
 def load_gt_statistics(path: str | Path) -> dict[str, Any]:
-    """Read an official ground-truth feature file ``gt_features_{train,test}.npz``.
+    """Read an official ground-truth feature file (``results/<dataset>_act_classifier/results/epo500_seed0_*.npz``).
 
     The file (``np.load(f, allow_pickle=True)['data'].item()``; a pickle: only load a path the user
     names) holds ``mu``, ``cov``, an overall ``accuracy`` and one dict per action name with ``feat``,
@@ -331,7 +338,8 @@ def load_gt_statistics(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ClassifierFileError(f"GT feature statistics file not found: {path} (the official files are "
-                                  "gt_features_{train,test}.npz beside the classifier checkpoint)")
+                                  "results/<dataset>_act_classifier/results/epo<N>_seed0_{train,test}.npz in a clone "
+                                  "of the WAT repository)")
     try:
         with np.load(path, allow_pickle=True) as z:
             data = z["data"].item()

@@ -137,10 +137,36 @@ class WAT(Predictor):
         terms = self._terms(batch, pred, mu, logvar, mu_p, logvar_p)
         return pred, {k: v.detach() for k, v in terms.items()}
 
+    def prior(self, history: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
+        """The learned prior ``p(z | X, a)``: its mean and log-variance, each ``(B, nz)``.
+
+        Args:
+            history: ``(B, N, D)`` observed poses.
+            action: ``(B,)`` int64 labels.
+        """
+        return self.backbone.prior(history, action)
+
+    def decode(self, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
+        """Decode given latent codes: the future of ``history`` performing ``action`` for code ``z``.
+
+        What :meth:`sample` does after drawing ``z`` from the prior; call it with codes of your own, e.g.
+        an interpolation between two codes, or the same fixed codes for every model of a figure.
+
+        Args:
+            history: ``(B, N, D)`` observed poses.
+            action: ``(B,)`` int64 labels.
+            z: ``(B, nz)`` latent codes.
+            horizon: frames ``H`` to generate.
+
+        Returns:
+            ``(B, H, D)``.
+        """
+        return self.backbone.decode(history, action, z, horizon=horizon)
+
     def sample(
         self, history: Tensor, action: Tensor, k: int, horizon: int, generator: torch.Generator | None
     ) -> Tensor:
-        """Draw ``k`` futures per row with ``z`` from the learned prior.
+        """Draw ``k`` futures per row with ``z`` from the learned prior (:meth:`prior`, then :meth:`decode`).
 
         Args:
             history: ``(B, N, D)`` observed poses.
@@ -153,11 +179,11 @@ class WAT(Predictor):
             ``(B, K, H, D)``; ``[:, j]`` is the ``j``-th sample of each row.
         """
         b, _, d = history.shape
-        mu_p, logvar_p = self.backbone.prior(history, action)  # (B, nz) each
+        mu_p, logvar_p = self.prior(history, action)  # (B, nz) each
         mu_p = mu_p.repeat_interleave(k, dim=0)  # (B*K, nz), row b's K copies contiguous
         logvar_p = logvar_p.repeat_interleave(k, dim=0)  # (B*K, nz)
         z = mu_p + _gaussian_noise(mu_p, generator) * torch.exp(0.5 * logvar_p)  # (B*K, nz)
         hist = history.repeat_interleave(k, dim=0)  # (B*K, N, D)
         act = action.repeat_interleave(k, dim=0)  # (B*K,)
-        pred = self.backbone.decode(hist, act, z, horizon=horizon)  # (B*K, H, D)
+        pred = self.decode(hist, act, z, horizon)  # (B*K, H, D)
         return pred.reshape(b, k, horizon, d)  # (B, K, H, D)
