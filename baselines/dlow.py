@@ -69,7 +69,8 @@ class DLowNet(RNNBackbone):
     ``[h_x, h_a, z, y]``; ``d_mlp``; ``d_out``.  The prior is ``N(0, I)``.
     """
 
-    def __init__(self, *, n_features: int, n_action: int, nz: int, nh_rnn: int, nh_mlp: list[int]) -> None:
+    def __init__(self, *, n_features: int, n_action: int, nz: int, nh_rnn: int, nh_mlp: list[int],
+                 kernel: str) -> None:
         """Build the networks.
 
         Args:
@@ -78,9 +79,10 @@ class DLowNet(RNNBackbone):
             nz: latent size (DLow 128).
             nh_rnn: GRU hidden size (DLow 128), also the action-embedding size.
             nh_mlp: tanh MLP hidden sizes (DLow ``[300, 200]``).
+            kernel: the recurrences' kernel (:class:`RNNBackbone`).
         """
         super().__init__(n_features=n_features, n_action=n_action, nz=nz, nh_rnn=nh_rnn, nh_mlp=nh_mlp,
-                         use_bn=False)
+                         use_bn=False, kernel=kernel)
         del self.p_mlp, self.p_mu, self.p_logvar  # DLow has no learned prior
 
     def prior(self, history: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
@@ -103,6 +105,7 @@ class DLowVAE(Predictor):
         nh_mlp: list[int],
         weights: Mapping[str, float],
         rec_reduction: str,
+        kernel: str,
     ) -> None:
         """Build the stage-1 GRU CVAE (an RNN backbone without learned prior).
 
@@ -115,6 +118,7 @@ class DLowVAE(Predictor):
             weights: keys ``rec``, ``v``, ``kl`` (module docstring; DLow ``lambda_v = 1000``,
                 ``beta = 0.1`` (H36M) / ``0.01`` (HumanEva)).
             rec_reduction: ``pooled`` or ``per_sequence`` (see :func:`wat.losses.reconstruction`).
+            kernel: the recurrences' kernel (``reference`` | ``fused`` | ``auto``, :class:`RNNBackbone`).
 
         Raises:
             ValueError: on wrong weight keys or an unknown reduction.
@@ -122,7 +126,8 @@ class DLowVAE(Predictor):
         super().__init__()
         self.weights = losses.check_weights("DLowVAE", weights, VAE_TERMS)
         self.rec_reduction = losses.check_reduction(rec_reduction)
-        self.net = DLowNet(n_features=n_features, n_action=n_action, nz=nz, nh_rnn=nh_rnn, nh_mlp=list(nh_mlp))
+        self.net = DLowNet(n_features=n_features, n_action=n_action, nz=nz, nh_rnn=nh_rnn, nh_mlp=list(nh_mlp),
+                           kernel=kernel)
         self.n_features, self.n_action, self.nz = n_features, n_action, nz
 
     def loss(self, batch: MotionBatch, generator: torch.Generator | None) -> tuple[Tensor, dict[str, Tensor]]:

@@ -66,7 +66,7 @@ def main() -> None:
     n_hist, n_act, k, t_his, horizon, dim = 5, 4, 10, 25, 526, 165
     torch.manual_seed(0)
     model = WAT(backbone=RNNBackbone(n_features=dim, n_action=n_act, nz=128, nh_rnn=128, nh_mlp=[300, 200],
-                                     use_bn=True),
+                                     use_bn=True, kernel="fused"),
                 weights={"rec": 100.0, "smooth": 100.0, "last": 100.0, "kl": 1.0}, smooth_length=10, smooth_basis=5,
                 smooth_squared=True, rec_reduction="pooled").eval()
     rng = np.random.default_rng(0)

@@ -32,7 +32,7 @@ same-conditions ratio.
 Usage::
 
     python benchmarks/train_step.py [--threads 2] [--grab-reps 3] [--small-reps 10] [--with-reference]
-        [--tune-malloc] [--out result.json]
+        [--with-reference-kernel] [--tune-malloc] [--out result.json]
 """
 
 from __future__ import annotations
@@ -106,6 +106,7 @@ def build_model(shape: dict) -> WAT:
         nh_rnn=shape["nh_rnn"],
         nh_mlp=list(shape["nh_mlp"]),
         use_bn=True,
+        kernel="fused",
     )
     return WAT(
         backbone=backbone,
@@ -308,6 +309,7 @@ def bench_shape(
     max_foreign: float,
     max_tries: int,
     with_reference: bool,
+    with_reference_kernel: bool = False,
 ) -> dict:
     shape = SHAPES[name]
     torch.manual_seed(0)  # weights only; the benchmark's own noise uses explicit generators
@@ -323,6 +325,16 @@ def bench_shape(
         opt.step()
 
     steps = {"wat": step}
+    if with_reference_kernel:  # the same model and weights through the readable kernel (nn.GRU / nn.GRUCell)
+
+        def reference_kernel_step() -> None:
+            model.backbone.kernel = "reference"
+            try:
+                step()
+            finally:
+                model.backbone.kernel = "fused"
+
+        steps["reference_kernel"] = reference_kernel_step
     if with_reference:
         official = OfficialStyleStep(model)
 
@@ -344,6 +356,11 @@ def bench_shape(
         gflops_achieved=flops / 1e9 / res["median_s"],
         rows_per_s=shape["rows"] / res["median_s"],
     )
+    if with_reference_kernel:
+        rk = timed["reference_kernel"]
+        rk["what"] = "the same model through backbone.kernel=reference (plain nn.GRU encoders, nn.GRUCell loop)"
+        rk["speedup_median"] = rk["median_s"] / res["median_s"]
+        res["reference_kernel_same_run"] = rk
     if with_reference:
         ref = timed["official_style"]
         ref["what"] = (
@@ -379,6 +396,8 @@ def main() -> None:
         action="store_true",
         help="also time an official-style (nn.GRUCell loop) step on the same weights, alternating A/B",
     )
+    parser.add_argument("--with-reference-kernel", action="store_true",
+                        help="also time backbone.kernel=reference on the same model, alternating in the same run")
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
 
@@ -405,7 +424,8 @@ def main() -> None:
     reps = {"grab": args.grab_reps, "small": args.small_reps}
     for name in args.shapes:
         res = bench_shape(
-            name, reps[name], meter, args.quiet_timeout, args.max_foreign, args.max_tries, args.with_reference
+            name, reps[name], meter, args.quiet_timeout, args.max_foreign, args.max_tries, args.with_reference,
+            args.with_reference_kernel,
         )
         res["fraction_of_matmul_peak"] = res["gflops_achieved"] / peak
         result[name] = res

@@ -58,7 +58,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 def warm_up(resolved: dict[str, Any], output_dir: str) -> None:
     """Generate the dataset and train the cached evaluation classifier once, before workers race for them."""
-    from wat.data.dataset import DataError
+    from wat.errors import DataError
     from wat.eval_classifier import load_eval_classifier
     from wat.run import load_data
     from wat.tracking import NullTracker
@@ -122,7 +122,7 @@ def sweep(opts: argparse.Namespace) -> int:
     from sweeps.export import plots, ranked_best, summary_md, write_overlays
     from sweeps.mlflow_runs import close_parent, open_parent, record_trial
     from wat.config import config_hash
-    from wat.data.dataset import DataError
+    from wat.errors import DataError
     from wat.run import check_eval
     from wat.tracking import experiment_id, mlflow_client, tracking_uri
 

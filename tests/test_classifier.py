@@ -18,6 +18,7 @@ from wat.models.classifier import (
     classify,
     load_gt_statistics,
 )
+from wat.readers import read_official_pickle
 
 OFFICIAL_DIMS = {  # dataset: (n_features, n_action, use_bn, dtype)
     "grab": (165, 4, False, torch.float64),
@@ -65,8 +66,7 @@ def test_official_checkpoints_load_strictly(dataset: str) -> None:
     assert model.use_bn is use_bn and model.dropout == (0.1 if use_bn else 0.0)
     assert not model.training
     assert all(p.dtype == dtype for p in model.parameters())
-    with path.open("rb") as f:
-        raw = pickle.load(f)["model_dict"]
+    raw = read_official_pickle(path)["model_dict"]
     state = model.state_dict()
     assert list(state) == list(raw)  # same keys, same order: the official module paths
     for k, v in raw.items():

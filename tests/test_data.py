@@ -9,10 +9,12 @@ import pytest
 from conftest import compose_cfg, ramp, resolved, write_official
 
 from wat.data.candidates import build_candidates, opening_window
-from wat.data.dataset import DataError, MotionDataset
+from wat.data.dataset import MotionDataset
 from wat.data.loading import load_split, make_sampler, split_paths
 from wat.data.skeleton import BABEL_INDEX_USED
 from wat.data.training_sampler import TrainingSampler, estimate_step, future_row, nearest_frame, transition_length
+from wat.errors import DataError
+from wat.readers import read_npz
 
 
 def _ds(path: Path, **kw) -> MotionDataset:
@@ -309,8 +311,8 @@ def test_synthetic_statistics(synthetic_splits: tuple) -> None:
             np.testing.assert_allclose(s[-3:], s[-1:].repeat(3, 0), atol=1e-6)  # settles at its end
             assert np.abs(np.diff(s, axis=0)).max() < 0.5  # no frame-to-frame jumps
     # subject-based split: no subject in both splits
-    z_tr = np.load(train.path, allow_pickle=True)["subjects"].item()
-    z_te = np.load(test.path, allow_pickle=True)["subjects"].item()
+    z_tr = read_npz(train.path)["subjects"].item()
+    z_te = read_npz(test.path)["subjects"].item()
     assert not set(sum(z_tr.values(), [])) & set(sum(z_te.values(), []))
     # limited real transitions: only part of the ordered pairs
     pairs = {(t.acts[0], t.acts[-1]) for t in train.transitions}

@@ -13,7 +13,7 @@ import pytest
 import torch
 from conftest import FAST, compose_cfg
 
-from wat.data.dataset import DataError
+from wat.errors import DataError
 from wat.run import check_eval, prepare, run_dir_for
 from wat.train import CHECKPOINT, NonFiniteLossError, Trainer
 

@@ -14,8 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "wat"
 
 LAYERS = [
-    {"wat.types", "wat.files", "wat.rng"},  # leaves
-    {"wat.losses", "wat.metrics", "wat.tracking"},
+    {"wat.types", "wat.files", "wat.rng", "wat.errors"},  # leaves
+    {"wat.losses", "wat.metrics", "wat.tracking", "wat.readers"},
     {"wat.config", "wat.data"},
     {"wat.models"},
     {"wat.train"},

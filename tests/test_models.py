@@ -11,7 +11,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from wat.models.backbones import RNNBackbone, TransformerBackbone
-from wat.models.backbones.rnn import _DecoderRecurrence, _PackedGRU, _Workspace
+from wat.models.backbones.rnn_fused import Workspace, _DecoderRecurrence, _PackedGRU
 from wat.models.backbones.transformer import decoder_attention_mask
 from wat.models.cvae import WAT
 from wat.types import MotionBatch
@@ -25,8 +25,8 @@ F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("single_thread")
 
 
-def make_rnn(nz: int = 4, use_bn: bool = True) -> RNNBackbone:
-    return RNNBackbone(n_features=D, n_action=A, nz=nz, nh_rnn=8, nh_mlp=[10, 6], use_bn=use_bn)
+def make_rnn(nz: int = 4, use_bn: bool = True, kernel: str = "fused") -> RNNBackbone:
+    return RNNBackbone(n_features=D, n_action=A, nz=nz, nh_rnn=8, nh_mlp=[10, 6], use_bn=use_bn, kernel=kernel)
 
 
 def make_transformer(dropout: float = 0.0) -> TransformerBackbone:
@@ -273,12 +273,14 @@ def test_float64(name: str) -> None:
 
 # ------------------------------------------------------------------------------------------------- RNN
 def test_rnn_official_parameter_count_grab() -> None:
-    backbone = RNNBackbone(n_features=165, n_action=4, nz=128, nh_rnn=128, nh_mlp=[300, 200], use_bn=True)
+    backbone = RNNBackbone(n_features=165, n_action=4, nz=128, nh_rnn=128, nh_mlp=[300, 200], use_bn=True,
+                           kernel="reference")
     assert sum(p.numel() for p in backbone.parameters()) == 1_162_541
 
 
 def _reference_decode(bb: RNNBackbone, history: Tensor, action: Tensor, z: Tensor, horizon: int) -> Tensor:
-    """The official ``ActVAE.decode`` loop with ``torch.nn.GRUCell`` (batch-first), same parameters."""
+    """The official ``ActVAE.decode`` loop with ``torch.nn.GRUCell`` (batch-first), same parameters, written
+    here independently of both kernels (the action through ``Linear(one_hot)``, not the column gather)."""
     _, h_n = bb.x_rnn(history)
     h_x = h_n[0]
     h_a = bb.act_embed(F.one_hot(action, bb.n_action).to(history.dtype))
@@ -307,9 +309,10 @@ def _grads(out: Tensor, weight: Tensor, params: list[Tensor]) -> list[Tensor | N
     return list(torch.autograd.grad((out * weight).sum(), params, allow_unused=True))
 
 
-def test_rnn_decoder_matches_grucell_reference() -> None:
+@pytest.mark.parametrize("kernel", ["fused", "reference"])
+def test_rnn_decoder_matches_grucell_reference(kernel: str) -> None:
     torch.manual_seed(0)
-    bb = make_rnn().double()
+    bb = make_rnn(kernel=kernel).double()
     batch = make_batch(dtype=torch.float64)
     z = torch.randn(B, bb.nz, dtype=torch.float64, requires_grad=True)
     got = bb.decode(batch.history, batch.action, z, H)
@@ -323,9 +326,10 @@ def test_rnn_decoder_matches_grucell_reference() -> None:
             torch.testing.assert_close(g_got, g_ref, rtol=0, atol=1e-10)
 
 
-def test_rnn_decoder_float32_close_to_reference() -> None:
+@pytest.mark.parametrize("kernel", ["fused", "reference"])
+def test_rnn_decoder_float32_close_to_reference(kernel: str) -> None:
     torch.manual_seed(0)
-    bb = make_rnn()
+    bb = make_rnn(kernel=kernel)
     batch = make_batch()
     z = torch.randn(B, bb.nz)
     torch.testing.assert_close(
@@ -336,9 +340,10 @@ def test_rnn_decoder_float32_close_to_reference() -> None:
     )
 
 
-def test_rnn_posterior_matches_reference_and_ignores_tail() -> None:
+@pytest.mark.parametrize("kernel", ["fused", "reference"])
+def test_rnn_posterior_matches_reference_and_ignores_tail(kernel: str) -> None:
     torch.manual_seed(0)
-    bb = make_rnn(use_bn=False).double()
+    bb = make_rnn(use_bn=False, kernel=kernel).double()
     batch = make_batch(dtype=torch.float64)
     mu, logvar = bb.posterior(batch.history, batch.future, batch.end_index, batch.mask, batch.action)
     mu_r, logvar_r = _reference_posterior(bb, batch)
@@ -368,7 +373,7 @@ def test_rnn_recurrence_gradcheck() -> None:
         return (torch.randn(*shape, generator=g, dtype=torch.float64) * 0.5).requires_grad_()
 
     b, t_len, nh, width, d = 3, 4, 2, 3, 2
-    ws = _Workspace()  # shared across gradcheck's many forwards and repeated backwards
+    ws = Workspace()  # shared across gradcheck's many forwards and repeated backwards
     batch_sizes = [3, 3, 2, 1]  # packed layout: row lengths 4, 3, 2
     assert torch.autograd.gradcheck(
         lambda x, wi, bi, wh, bh: _PackedGRU.apply(x, wi, bi, wh, bh, batch_sizes, ws, True),
@@ -486,3 +491,39 @@ def test_transformer_decoder_is_causal() -> None:
         handle.remove()
     torch.testing.assert_close(changed[:, :t], base[:, :t], rtol=0, atol=1e-6)
     assert not torch.allclose(changed[:, t], base[:, t], atol=1e-4)
+
+
+@pytest.mark.parametrize("use_bn", [True, False])
+def test_fused_kernel_equals_the_reference_kernel_in_values_and_gradients(use_bn: bool) -> None:
+    """The whole WAT loss (posterior, prior, decoder, every term) and its gradient w.r.t. every parameter,
+    float64: the fused CPU recurrences compute the readable model's function to 1e-10."""
+    torch.manual_seed(0)
+    fused = make_wat(make_rnn(use_bn=use_bn, kernel="fused")).double()
+    reference = make_wat(make_rnn(use_bn=use_bn, kernel="reference")).double()
+    reference.load_state_dict(fused.state_dict())
+    batch = make_batch(dtype=torch.float64)
+    out = {}
+    for name, model in (("fused", fused), ("reference", reference)):
+        total, terms = model.loss(batch, torch.Generator().manual_seed(5))
+        grads = torch.autograd.grad(total, list(model.parameters()))
+        with torch.no_grad():
+            sample = model.eval().sample(batch.history, batch.action, 3, H, torch.Generator().manual_seed(6))
+        model.train()
+        out[name] = (total, terms, grads, sample)
+    (t_f, terms_f, g_f, s_f), (t_r, terms_r, g_r, s_r) = out["fused"], out["reference"]
+    torch.testing.assert_close(t_f, t_r, rtol=0, atol=1e-10)
+    for k in terms_f:
+        torch.testing.assert_close(terms_f[k], terms_r[k], rtol=0, atol=1e-10)
+    for (name, _), a, b in zip(fused.named_parameters(), g_f, g_r, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-10, msg=name)
+    torch.testing.assert_close(s_f, s_r, rtol=0, atol=1e-10)
+
+
+def test_auto_kernel_is_fused_on_the_cpu_and_reference_under_autocast() -> None:
+    bb = make_rnn(kernel="auto")
+    assert bb.fused
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert not bb.fused
+    assert not make_rnn(kernel="reference").fused and make_rnn(kernel="fused").fused
+    with pytest.raises(ValueError, match="kernel must be one of"):
+        make_rnn(kernel="cudnn")

@@ -4,7 +4,6 @@ one-line errors of a missing or incomplete clone."""
 
 from __future__ import annotations
 
-import pickle
 import shutil
 from pathlib import Path
 
@@ -15,11 +14,12 @@ from conftest import FAST, compose_cfg, mlflow_runs, official_clone, official_da
 from omegaconf import OmegaConf
 
 from wat.data.candidates import build_candidates
-from wat.data.dataset import DataError
+from wat.errors import DataError
 from wat.eval_classifier import official_files
 from wat.files import file_sha256
 from wat.models.classifier import ClassifierFileError
 from wat.models.official import load_official_wat, official_names, official_wat
+from wat.readers import read_official_pickle
 from wat.run import execute, run
 
 WAT_CKPT = Path("results/grab_rnn_s0/models/vae_0001.p")
@@ -35,9 +35,11 @@ def _clone_file(rel: Path) -> Path:
     return path
 
 
-def test_released_checkpoint_reproduces_the_official_model_in_float64() -> None:
-    """Posterior, prior and the decoding of given latents, through the public API, to 1e-10."""
-    model = official_wat(_clone_file(WAT_CKPT), ["dataset=grab"])
+@pytest.mark.parametrize("kernel", ["reference", "fused"])
+def test_released_checkpoint_reproduces_the_official_model_in_float64(kernel: str) -> None:
+    """Posterior, prior and the decoding of given latents, through the public API, to 1e-10, with either kernel."""
+    model = official_wat(_clone_file(WAT_CKPT), ["dataset=grab", f"backbone.net.kernel={kernel}"])
+    assert model.backbone.kernel == kernel
     ref = np.load(_clone_file(OUTPUTS))
     t = torch.from_numpy
     x = t(ref["x_time_first"]).transpose(0, 1).contiguous()  # (B, N, D): ours is batch-first
@@ -54,8 +56,7 @@ def test_released_checkpoint_reproduces_the_official_model_in_float64() -> None:
 
 
 def test_every_official_tensor_is_used_once() -> None:
-    with (_clone_file(WAT_CKPT)).open("rb") as f:
-        raw = pickle.load(f)["model_dict"]
+    raw = read_official_pickle(_clone_file(WAT_CKPT))["model_dict"]
     model = official_wat(_clone_file(WAT_CKPT), ["dataset=grab"])
     names = official_names(model.backbone)
     assert set(names) == set(raw) and sorted(names.values()) == sorted(model.state_dict())  # a bijection

@@ -15,6 +15,7 @@ import pytest
 import torch
 from conftest import FAST, compose_cfg, mlflow_runs
 
+from wat.readers import read_torch
 from wat.run import execute, run
 from wat.train import NonFiniteLossError
 
@@ -61,7 +62,7 @@ def test_run_tracks_and_skips_finished(tmp_path: Path) -> None:
 
 def _weights(tmp: Path) -> dict[str, torch.Tensor]:
     (ck,) = list((tmp / "out" / "runs").rglob("last.pt"))
-    return torch.load(ck, weights_only=False)["model"]
+    return read_torch(ck)["model"]
 
 
 def test_resume_is_bitwise_identical(tmp_path: Path) -> None:
@@ -115,7 +116,7 @@ def _cli(tmp: Path, args: list[str], timeout: int = 600) -> subprocess.Completed
 
 
 def test_bad_eval_mode_fails_before_any_work(tmp_path: Path) -> None:
-    from wat.data.dataset import DataError
+    from wat.errors import DataError
 
     with pytest.raises(DataError, match="eval.fid_mode"):
         run(_cfg(tmp_path, ["eval.fid_mode=centred"]))
@@ -287,7 +288,7 @@ def test_dlow_alone_trains_its_first_stage_and_finds_it_again(tmp_path: Path, mo
 
 
 def test_dlow_alone_needs_tracking(tmp_path: Path) -> None:
-    from wat.data.dataset import DataError
+    from wat.errors import DataError
 
     with pytest.raises(DataError, match=r"stage1_run_id=auto.*tracking is disabled"):
         run(_cfg(tmp_path, ["method=dlow", "tracking=none"]))

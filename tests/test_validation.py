@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from conftest import FAST, compose_cfg, resolved
 
-from wat.data.dataset import DataError
 from wat.data.loading import carve_validation, load_split
+from wat.errors import DataError
 
 
 @pytest.fixture(scope="module")

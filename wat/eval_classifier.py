@@ -31,10 +31,12 @@ from torch import Tensor
 from torch.nn import functional as F
 from tqdm import tqdm
 
-from wat.data.dataset import DataError, MotionDataset
+from wat.data.dataset import MotionDataset
+from wat.errors import DataError
 from wat.files import atomic_write, exclusive
 from wat.metrics import accuracy, feature_statistics
 from wat.models.classifier import ActionClassifier, classify, load_gt_statistics
+from wat.readers import read_torch
 from wat.rng import derive_seed, torch_global_seed
 from wat.train import adam_with_schedule, check_finite
 
@@ -228,7 +230,7 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
     feats: dict[str, Tensor] = {}
     with exclusive(folder.parent / f".{folder.name}.lock"):  # parallel jobs train it once; the others wait
         if ck.exists():
-            state = torch.load(ck, map_location="cpu", weights_only=False)
+            state = read_torch(ck)
             model.load_state_dict(state["model"])
             model.eval()
             info = state["info"]

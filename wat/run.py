@@ -28,10 +28,11 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers
-from wat.data.dataset import DataError, MotionDataset
+from wat.data.dataset import MotionDataset
 from wat.data.loading import carve_validation, load_split, make_sampler, split_paths
 from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
+from wat.errors import DataError
 from wat.eval_classifier import EvalClassifier, load_eval_classifier, official_files, with_reference
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write, file_sha256

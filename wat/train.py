@@ -23,7 +23,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-import zipfile
 from collections.abc import Callable, Iterable, Mapping
 from functools import partial
 from pathlib import Path
@@ -33,10 +32,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from wat.data.dataset import DataError
 from wat.data.training_sampler import TrainingSampler
+from wat.errors import DataError
 from wat.files import atomic_write
 from wat.models.predictor import Predictor
+from wat.readers import read_torch
 from wat.rng import derive_seed, torch_global_seed
 from wat.tracking import Tracker, signals_deferred
 
@@ -72,15 +72,10 @@ def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
     Raises:
         DataError: the file is not a readable checkpoint (truncated, corrupt, or not ours), one line naming it.
     """
-    if not zipfile.is_zipfile(path):  # what torch.save writes; anything else (truncated, corrupt) fails here
-        raise DataError(f"{path}: not a readable checkpoint (not a torch.save file: truncated or corrupt?); delete "
-                        "it to train this run from scratch")
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
-    except Exception as exc:  # torch raises RuntimeError, pickle.UnpicklingError, EOFError, ... for a bad file
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise DataError(f"{path}: not a readable checkpoint ({first[:200]}); delete it to train this run "
-                        "from scratch") from None
+        ck = read_torch(path, mmap=mmap)  # weights_only: nothing in the file can run code
+    except DataError as exc:
+        raise DataError(f"{exc}; delete it to train this run from scratch") from None
     if not isinstance(ck, dict) or not {"model", "meta"} <= ck.keys():
         raise DataError(f"{path}: not a checkpoint of wat.train (no 'model' and 'meta' entries); delete it "
                         "to train this run from scratch")

@@ -8,3 +8,7 @@ net:
   nh_rnn: ${dataset.rnn.nh_rnn}
   nh_mlp: ${dataset.rnn.nh_mlp}
   use_bn: true
+  # reference: plain nn.GRU / nn.GRUCell (the readable model; cuDNN on CUDA, autocast) | fused: the hand-written
+  # CPU recurrences (wat/models/backbones/rnn_fused.py; same parameters, same function) | auto: fused on the CPU
+  # without autocast, reference otherwise
+  kernel: auto

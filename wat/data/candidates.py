@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from wat.errors import DataError
 from wat.files import atomic_write
+from wat.readers import read_npz
 
 
 def opening_window(length: int, window_fraction: float, window_min: int) -> int:
@@ -126,9 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--top-k", type=int, default=None, help="keep the best k per (sequence, action); default all")
     a = p.parse_args(argv)
     try:
-        with np.load(a.inp, allow_pickle=True) as z:
-            data = z["data"].item()
-    except (OSError, KeyError, ValueError) as exc:
+        data = read_npz(a.inp)["data"].item()  # object arrays through a restricted unpickler
+    except (DataError, KeyError, ValueError) as exc:
         print(f"error: {a.inp}: cannot read 'data' ({exc})", file=sys.stderr)
         return 1
     poses = {k: [s["poses"] if isinstance(s, dict) else s for s in v] for k, v in data.items()}

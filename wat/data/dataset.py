@@ -16,16 +16,13 @@ Validation raises :class:`DataError` with a one-line message naming the file, th
 from __future__ import annotations
 
 import copy
-import pickle
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-
-class DataError(ValueError):
-    """Bad or missing dataset input (the message is one line: file, field, fix)."""
+from wat.errors import DataError
+from wat.readers import read_npz
 
 
 @dataclass(frozen=True)
@@ -50,11 +47,7 @@ def _load_npz(path: Path, what: str, source: str, config_key: str) -> dict[str, 
         raise DataError(
             f"{what} file not found: {path} (get it from {source}; then set {config_key} or paths.data_dir)"
         )
-    try:
-        with np.load(path, allow_pickle=True) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError, pickle.UnpicklingError) as exc:
-        raise DataError(f"{path}: not a readable .npz file ({exc}); re-download or regenerate it") from exc
+    return read_npz(path)  # object arrays through a restricted unpickler: a downloaded file cannot run code
 
 
 def _item(arrays: dict[str, object], key: str, path: Path) -> object:

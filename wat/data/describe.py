@@ -15,9 +15,9 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from wat.data.dataset import DataError
 from wat.data.loading import carve_validation, load_split
 from wat.data.summary import summarize, table1_row
+from wat.errors import DataError
 
 log = logging.getLogger("wat.data.describe")
 

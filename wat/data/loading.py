@@ -9,9 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from wat.data.dataset import DataError, MotionDataset
+from wat.data.dataset import MotionDataset
 from wat.data.synthetic import SyntheticSpec, ensure_synthetic
 from wat.data.training_sampler import TrainingSampler, prediction_horizon
+from wat.errors import DataError
 
 
 def synthetic_spec(data_cfg: Mapping[str, Any]) -> SyntheticSpec:

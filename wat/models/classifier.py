@@ -27,7 +27,6 @@ The official repository has no classifier training script; ours, for the embedde
 
 from __future__ import annotations
 
-import pickle
 import re
 import zipfile
 from collections.abc import Mapping
@@ -38,7 +37,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from wat.data.dataset import DataError
+from wat.errors import DataError
+from wat.readers import read_npz, read_official_pickle, read_torch
 
 __all__ = [
     "ActionClassifier",
@@ -195,9 +195,7 @@ class ActionClassifier(nn.Module):
     def from_wat_checkpoint(cls, path: str | Path, *, n_action: int | None = None) -> ActionClassifier:
         """Load an official classifier checkpoint (``vae_0500.p``) strictly, inferring every dim from it.
 
-        Warning:
-            The official checkpoints are Python pickles (and ``torch.save`` files are too): unpickling
-            can run arbitrary code.  Only load a path the user names explicitly, from a source they trust.
+        The file is read by :mod:`wat.readers` (a restricted unpickler / ``weights_only``): it cannot run code.
 
         Infers ``n_features`` and ``nh_rnn`` from ``x_rnn.weight_ih_l0`` (``(3 nh_rnn, D)``), ``nh_mlp`` and
         the layout (bare ``Linear`` = ``affine_layers.i`` vs the BABEL ``Linear``/``BatchNorm1d`` pair =
@@ -260,16 +258,15 @@ def official_state_dict(path: Path) -> dict[str, Tensor]:
     if not path.is_file():
         raise ClassifierFileError(f"checkpoint not found: {path} (the official files are "
                                   "results/<name>/models/vae_NNNN.p in a clone of the WAT repository)")
-    try:
+    try:  # nothing here can run code: wat.readers
         if zipfile.is_zipfile(path):
-            obj: Any = torch.load(path, map_location="cpu", weights_only=False)
+            obj: Any = read_torch(path)
         else:
-            with path.open("rb") as f:
-                obj = pickle.load(f)  # the official files: pickle.dump of the checkpoint dict
+            obj = read_official_pickle(path)  # the official files: pickle.dump of the checkpoint dict
             if isinstance(obj, int):  # legacy (pre-1.6, non-zip) torch.save: starts with a pickled magic number
-                obj = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # unpickling raises many types; report them all the same way
-        raise ClassifierFileError(f"{path}: not a readable checkpoint ({_one_line(exc)})") from exc
+                obj = read_torch(path)
+    except DataError as exc:
+        raise ClassifierFileError(str(exc)) from None
     if not isinstance(obj, Mapping) or "model_dict" not in obj:
         what = (f"a dict with keys {short_list(sorted(map(str, obj)))}" if isinstance(obj, Mapping)
                 else type(obj).__name__)
@@ -314,8 +311,8 @@ def _infer_dims(sd: Mapping[str, Tensor], path: Path) -> dict[str, Any]:
 def load_gt_statistics(path: str | Path) -> dict[str, Any]:
     """Read an official ground-truth feature file (``results/<dataset>_act_classifier/results/epo500_seed0_*.npz``).
 
-    The file (``np.load(f, allow_pickle=True)['data'].item()``; a pickle: only load a path the user
-    names) holds ``mu``, ``cov``, an overall ``accuracy`` and one dict per action name with ``feat``,
+    The file (its ``data`` entry is a pickled dict, read by :func:`wat.readers.read_npz` without running
+    code) holds ``mu``, ``cov``, an overall ``accuracy`` and one dict per action name with ``feat``,
     ``label_est`` (softmax probabilities), ``label_gt`` and ``accuracy``.
 
     Note:
@@ -341,10 +338,12 @@ def load_gt_statistics(path: str | Path) -> dict[str, Any]:
                                   "results/<dataset>_act_classifier/results/epo<N>_seed0_{train,test}.npz in a clone "
                                   "of the WAT repository)")
     try:
-        with np.load(path, allow_pickle=True) as z:
-            data = z["data"].item()
-    except Exception as exc:  # bad zip, missing key, not an object array, unpickling errors
-        raise ClassifierFileError(f"{path}: not an official GT feature file ({_one_line(exc)})") from exc
+        arrays = read_npz(path)  # its dict is a pickled object array: read without running code
+    except DataError as exc:
+        raise ClassifierFileError(str(exc)) from None
+    if "data" not in arrays or arrays["data"].dtype != object or arrays["data"].shape != ():
+        raise ClassifierFileError(f"{path}: not an official GT feature file (no 'data' entry holding a dict)")
+    data = arrays["data"].item()
     if not isinstance(data, Mapping) or not {"mu", "cov", "accuracy"} <= set(data):
         raise ClassifierFileError(f"{path}: 'data' must be a dict with 'mu', 'cov', 'accuracy' and one entry "
                                   "per action")

@@ -20,11 +20,8 @@ official                                        ours (under ``backbone.``)
 
 for the MLPs ``<m>`` = ``e_mlp``, ``p_mlp`` (BatchNorm) and ``drnn_mlp``, ``d_mlp`` (plain). Loading
 is strict: every tensor of the file is used, every tensor of the model is filled, and shapes must be
-equal; a checkpoint of another dataset or size says which dims differ.
-
-Warning:
-    Official checkpoints are Python pickles: unpickling can run arbitrary code. Load only files from a
-    source you trust.
+equal; a checkpoint of another dataset or size says which dims differ. The file is a pickle, read by
+:func:`wat.readers.read_official_pickle`: tensors only, it cannot run code.
 """
 
 from __future__ import annotations
