@@ -50,10 +50,15 @@ def joints(x: np.ndarray) -> np.ndarray:
     return forward_kinematics(torch.from_numpy(to_smpl(np.asarray(x, np.float64)))).numpy()
 
 
-def _project(j: np.ndarray, yaw: float = 0.5) -> np.ndarray:
-    """``(..., 24, 3)`` -> ``(..., 24, 2)`` screen coordinates of a three-quarter front view."""
-    u = -j[..., 0] * np.cos(yaw) + j[..., 2] * np.sin(yaw)
-    return np.stack([u, j[..., 1]], axis=-1)
+def project(j: np.ndarray, yaw: float = 0.8, pitch: float = 0.3) -> np.ndarray:
+    """``(..., 24, 3)`` -> ``(..., 24, 2)`` screen coordinates of a three-quarter view from slightly above.
+
+    The body is turned by ``yaw`` about the vertical axis (so forward motion, knee and hip flexion
+    show, which a frontal view hides) and the camera looks down by ``pitch``; orthographic.
+    """
+    side = -j[..., 0] * np.cos(yaw) + j[..., 2] * np.sin(yaw)  # horizontal screen axis
+    depth = j[..., 0] * np.sin(yaw) + j[..., 2] * np.cos(yaw)  # towards the camera
+    return np.stack([side, j[..., 1] * np.cos(pitch) - depth * np.sin(pitch)], axis=-1)
 
 
 def _save(fig: Any, folder: Path, name: str) -> list[Path]:
@@ -77,7 +82,7 @@ def _strip(ax: Any, segments: Sequence[tuple[np.ndarray, str]], per_segment: Seq
         if len(poses) == 0 or n == 0:
             continue
         idx = np.unique(np.linspace(0, len(poses) - 1, n).round().astype(int))
-        pts = _project(joints(poses[idx]))  # (n, 24, 2)
+        pts = project(joints(poses[idx]))  # (n, 24, 2)
         if si < len(labels) and labels[si]:
             ax.text(x0, float(pts[..., 1].max()) + 0.08, labels[si], fontsize=7, ha="left", va="bottom")
         for p in pts:

@@ -431,3 +431,24 @@ def test_dtw_numba_and_torch_wavefront_agree(dtype: torch.dtype) -> None:
         assert float(c1[i]) == pytest.approx(bc, rel=1e-4) and int(p1[i]) == bl
     with pytest.raises(ValueError, match="impl"):
         dtw(a, b, la, lb, impl="cuda")
+
+
+def test_frechet_distance_of_rank_deficient_statistics_is_the_official_computation_silently() -> None:
+    """Fewer features than dimensions: the product is singular; the distance is what the official code computes
+    (scipy's sqrtm of the product, no offset while the root is finite), and no warning reaches the caller."""
+    import warnings
+
+    import scipy.linalg
+
+    gen = np.random.default_rng(0)
+    f1, f2 = gen.random((5, 12)), gen.random((7, 12))  # rank 5 and 7 < 12
+    (mu1, s1), (mu2, s2) = feature_statistics(f1, False), feature_statistics(f2, False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        root = scipy.linalg.sqrtm(s1 @ s2)
+    assert np.isfinite(root).all()
+    want = float((mu1 - mu2) @ (mu1 - mu2) + np.trace(s1) + np.trace(s2) - 2 * np.trace(np.real(root)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any warning fails the test
+        got = frechet_distance(mu1, s1, mu2, s2)
+    assert got == pytest.approx(want, rel=1e-12)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -347,3 +348,28 @@ def test_epochs_between_checkpoints_are_logged_once_after_an_interrupt(tmp_path:
     assert sorted(h.step for h in _client(tmp_path).get_metric_history(run_id, "train_loss")) == [0, 1, 2]
     run(_cfg(tmp_path, extra))
     assert sorted(h.step for h in _client(tmp_path).get_metric_history(run_id, "train_loss")) == [0, 1, 2, 3, 4]
+
+
+def test_a_run_ends_with_the_results_table_and_no_library_noise(tmp_path: Path) -> None:
+    p = _cli(tmp_path, FAST)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out, err = p.stdout, p.stderr
+    table = out[out.index("Results on the test split"):]
+    for label in ("Acc (%)", "FID_tr", "FID_te", "Div", "Div_w", "ADE", "ADE_w", "length"):
+        assert re.search(rf"^  {re.escape(label)}\s+\S+", table, re.M), label
+    assert re.search(r"predicted \d+\.\d ± \d+\.\d frames, ground truth \d+\.\d", table)
+    (run_id,) = _runs(tmp_path)["run_id"]
+    assert f"MLflow run:    {run_id}" in table and f"mlflow ui --backend-store-uri sqlite:///{tmp_path}" in table
+    assert "python -m reports.build --tracking-uri" in table and "Run directory:" in table
+    assert "metrics: {" not in out + err  # the full metrics stay in metrics.json and MLflow
+    for noise in ("LinAlgWarning", "Matrix is singular", "Creating initial MLflow database tables", "Warning:"):
+        assert noise not in err + out, noise
+    assert (out + err).count("FID: rank-deficient feature statistics") <= 1
+
+
+def test_help_names_the_program_and_its_commands(tmp_path: Path) -> None:
+    p = _cli(tmp_path, ["--help"])
+    assert p.returncode == 0 and p.stdout.startswith("python -m wat.run: train and evaluate")
+    for cmd in ("python -m wat.run -m ablation=all", "python -m sweeps study=lambdas", "python -m reports.build",
+                "preset=official", "== Config groups"):
+        assert cmd in p.stdout, cmd

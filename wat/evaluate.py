@@ -15,7 +15,8 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
   conditioning label, reading ``[X; Ŷ]`` at the stop frame; ``fid_tr`` / ``fid_te`` (eq. 9): Fréchet
   distance of the pooled generated features to the GT train / test statistics ("paper" mode: the
   official non-centred second moment on both sides; "standard": centred covariances);
-* ``pred_len``: mean predicted future length; ``stopped``: share of samples that stop before ``T_max``.
+* ``pred_len``: mean predicted future length; ``stopped``: share of samples that stop before ``T_max``;
+  ``gt_len``: mean length of the evaluated histories' ground-truth futures (what ``pred_len`` compares with).
 
 Table 4 (``evaluate_chains``): sequences of ``chain_steps`` random labels per history; step ``s``
 conditions on the last ``t_his`` frames of step ``s - 1``'s prediction cut at its stop frame (step 1:
@@ -31,6 +32,7 @@ from one fixed test history (the same for every method on a dataset) for the qua
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -54,6 +56,8 @@ from wat.metrics import (
 )
 from wat.models.classifier import classify
 from wat.models.predictor import Predictor
+
+log = logging.getLogger("wat.evaluate")
 
 StopFn = Callable[[torch.Tensor, torch.Tensor, torch.Generator], torch.Tensor]
 """A method's own stop strategy: ``(motion (N, T, D), action (N,), generator) -> stop frame (N,)``."""
@@ -105,7 +109,8 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["histories_per_action"]), rng)
-    per_group: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
+    per_group: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped",
+                                                          "gt_len")}
     group_lens: list[torch.Tensor] = []
     feats: list[torch.Tensor] = []
     hits: list[torch.Tensor] = []
@@ -132,6 +137,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["stopped"] += (lens < horizon).float().mean(1).tolist()
         gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
         gt_pad, gt_len = gt_futures(chunk, t_his, dtype)
+        per_group["gt_len"] += gt_len.float().repeat_interleave(n_act).tolist()  # per group: its history's GT length
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
         per_group["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
         per_group["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
@@ -151,8 +157,30 @@ def _classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tenso
     return f, logits.argmax(1) == label
 
 
+_WARNED_SINGULAR: list[bool] = []
+"""Non-empty once the singular-FID warning was given in this process (one warning, not one per seed)."""
+
+
+def _warn_if_singular(generated: np.ndarray, gt: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """One warning per process when a FID statistics matrix is rank-deficient (the product is then singular)."""
+    if _WARNED_SINGULAR:
+        return
+    dims = generated.shape[0]
+    ranks = {"generated": int(np.linalg.matrix_rank(generated)),
+             **{f"GT {split}": int(np.linalg.matrix_rank(sigma)) for split, (_, sigma) in gt.items()}}
+    if min(ranks.values()) < dims:
+        _WARNED_SINGULAR.append(True)
+        log.warning("FID: rank-deficient feature statistics (%s, of %d dimensions: inactive classifier features or "
+                    "fewer motions than dimensions): the square root of a singular product is computed as the "
+                    "official code does (its 1e-6*I fallback only if the root is not finite; docs/evaluation.md), "
+                    "so small FIDs are approximate. More generated samples (eval.histories_per_action, eval.k) "
+                    "help only where the generated rank is below the ground truth's",
+                    ", ".join(f"{k} {v}" for k, v in ranks.items()), dims)
+
+
 def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
     mu, sigma = feature_statistics(feats, centered=p.centered)
+    _warn_if_singular(sigma, p.gt)
     return {"acc": 100.0 * float(hits.float().mean()),
             "fid_tr": frechet_distance(mu, sigma, *p.gt["train"]),
             "fid_te": frechet_distance(mu, sigma, *p.gt["test"])}

@@ -217,12 +217,16 @@ class RunRecord:
         run_id: its MLflow run in the requested experiment (None with ``tracking.enabled=false``).
         run_dir: its run directory.
         config_hash: its config hash.
+        tracking_uri: the MLflow store (None with tracking disabled).
+        experiment: the MLflow experiment (None with tracking disabled).
     """
 
     metrics: dict[str, float]
     run_id: str | None
     run_dir: Path
     config_hash: str
+    tracking_uri: str | None = None
+    experiment: str | None = None
 
 
 STAGE1_AUTO = "auto"
@@ -265,7 +269,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         run_id = record_finished(resolved, run_tags, rdir, metrics, parent_run_id)
         log.info("already finished: %s (config %s); not retrained%s", rdir, chash,
                  f"; MLflow run {run_id}" if run_id else "")
-        return RunRecord(metrics, run_id, rdir, chash)
+        return RunRecord(metrics, run_id, rdir, chash, *_store(resolved))
     check_eval(eval_cfg, data_cfg)  # bad input is reported before any work is done
     trainer = make_trainer(resolved["trainer"])
     previous = checkpoint_meta(rdir / CHECKPOINT)  # an unreadable or foreign checkpoint, before any work too
@@ -325,8 +329,47 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             tracker.log_artifact(samples)
         mark_finished(rdir, metrics)
         run_id = tracker.run_id
-    log.info("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})
-    return RunRecord(metrics, run_id, rdir, chash)
+    log.debug("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})  # all of them: metrics.json, MLflow
+    return RunRecord(metrics, run_id, rdir, chash, *_store(resolved))
+
+
+def _store(resolved: Mapping[str, Any]) -> tuple[str | None, str | None]:
+    tr = resolved["tracking"]
+    return (tr["uri"], tr["experiment"]) if tr["enabled"] else (None, None)
+
+
+SUMMARY = (("acc", "Acc (%)"), ("fid_tr", "FID_tr"), ("fid_te", "FID_te"), ("div", "Div"), ("div_w", "Div_w"),
+           ("ade", "ADE"), ("ade_w", "ADE_w"))
+"""The metrics of the end-of-run table, in the paper's order (key, label)."""
+
+
+def summary(record: RunRecord, n_seeds: int) -> str:
+    """The end of a run as a person reads it: the main metrics (mean ± std over the evaluation seeds), the
+    predicted vs ground-truth future length, and where everything is (run directory, MLflow run and the
+    command that shows it, the command that makes the figures). The full metrics are in ``metrics.json``
+    and MLflow.
+    """
+    m = record.metrics
+    rows = [(label, f"{m[k]:.3f} ± {m.get(f'{k}_std', 0.0):.3f}") for k, label in SUMMARY if k in m]
+    lines = []
+    if rows:
+        lines += [f"Results on the test split (mean ± std over {n_seeds} evaluation seed{'s' * (n_seeds > 1)}):"]
+        lines += [f"  {label:<9} {value}" for label, value in rows]
+        if "pred_len" in m:
+            gt = f", ground truth {m['gt_len']:.1f}" if "gt_len" in m else ""
+            spread = m.get("pred_len_std", 0.0)
+            lines.append(f"  {'length':<9} predicted {m['pred_len']:.1f} ± {spread:.1f} frames{gt}")
+    elif "val_acc" in m:
+        lines.append(f"Validation split only (eval.test=false): Acc {m['val_acc']:.3f}, "
+                     f"FID_te {m.get('val_fid_te', 0.0):.3f}")
+    lines.append(f"Run directory: {record.run_dir} (metrics.json: every metric)")
+    if record.run_id is not None:
+        store = str(record.tracking_uri)
+        lines.append(f"MLflow run:    {record.run_id} (experiment {record.experiment!r})")
+        if store.startswith("sqlite:"):
+            lines.append(f"  see it:      mlflow ui --backend-store-uri {store}   (then open http://127.0.0.1:5000)")
+        lines.append(f"  figures:     python -m reports.build --tracking-uri {store} --experiment {record.experiment}")
+    return "\n".join(lines)
 
 
 def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], dtype: torch.dtype,
@@ -575,7 +618,9 @@ def _hydra_main(cfg: DictConfig) -> Any:
     from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
 
     try:
-        return run(cfg)
+        record = execute(cfg)
+        print(summary(record, len(cfg.eval.seeds)), flush=True)
+        return record.metrics
     except (DataError, NonFiniteLossError) as exc:
         line = _one_line(str(exc))
     except (MissingMandatoryValue, InterpolationResolutionError) as exc:

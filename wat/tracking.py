@@ -63,8 +63,11 @@ def mlflow_client(uri: str) -> Any:
     once: for ``sqlite:///`` URIs the client is opened under a lock beside the database
     (``<db>.lock``), so parallel jobs on one machine create the schema once and the others reuse it.
     """
+    import logging
+
     from mlflow.tracking import MlflowClient
 
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.WARNING)  # no "Creating initial ... tables" lines
     if uri.startswith("sqlite:///"):
         with exclusive(uri[len("sqlite:///"):] + ".lock"):
             return MlflowClient(uri)

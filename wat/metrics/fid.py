@@ -11,6 +11,8 @@ Two conventions for the "covariance" ``Σ`` (``docs/official-code.md``, "Evaluat
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.linalg
 from torch import Tensor
@@ -56,11 +58,13 @@ def feature_statistics(feats: ArrayLike, centered: bool) -> tuple[np.ndarray, np
 
 
 def _trace_sqrt_product(s1: np.ndarray, s2: np.ndarray, eps: float) -> float:
-    covmean = scipy.linalg.sqrtm(s1 @ s2)
-    if not np.isfinite(covmean).all():
-        # Singular product (as with the official GT statistics): regularise both, like the official code.
-        off = np.eye(s1.shape[0]) * eps
-        covmean = scipy.linalg.sqrtm((s1 + off) @ (s2 + off))
+    with warnings.catch_warnings():  # the official sqrtm(..., disp=False): no "Matrix is singular" warning
+        warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+        covmean = scipy.linalg.sqrtm(s1 @ s2)
+        if not np.isfinite(covmean).all():
+            # Singular product: regularise both, as the official code does.
+            off = np.eye(s1.shape[0]) * eps
+            covmean = scipy.linalg.sqrtm((s1 + off) @ (s2 + off))
     return float(np.trace(np.real(covmean)))
 
 
@@ -72,12 +76,16 @@ def frechet_distance(
     ``(Σ1 Σ2)^{1/2}`` is ``scipy.linalg.sqrtm``; its imaginary part, numerical noise for PSD inputs,
     is dropped (the official code raises when the diagonal's imaginary part exceeds 1e-3,
     ``docs/official-code.md`` ("Evaluation: FID") — here the real part is always taken).  If the
-    square root is not finite, it is recomputed with ``eps·I`` added to both matrices (as the
-    official ``utils/fid.py``).  A negative result within rounding (``> −1e-6 ·`` the scale
+    product is singular (rank-deficient statistics: inactive classifier features or fewer features than
+    dimensions) and the root is not finite, it is recomputed with ``eps·I`` added to both matrices,
+    the official ``utils/fid.py`` fallback; a finite root of a singular product is used as it is, as
+    the official code does (that is how its published numbers were computed).  A negative
+    result within rounding (``> −1e-6 ·`` the scale
     ``||μ1||² + ||μ2||² + tr Σ1 + tr Σ2``) is clamped to 0; a more negative one signals invalid
     (non-PSD) input and is returned unchanged.
-    Symmetric in its two arguments up to rounding.  scipy may emit a ``LinAlgWarning`` for singular
-    matrices; it is not silenced here.
+    Symmetric in its two arguments up to rounding.  scipy's ``LinAlgWarning`` is silenced, as the
+    official ``disp=False`` does; :mod:`wat.evaluate` says once per run when the statistics are
+    rank-deficient.
 
     Args:
         mu1: ``(F,)`` mean of the first set (e.g. generated features).
