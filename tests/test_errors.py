@@ -71,6 +71,8 @@ BEFORE_ANY_WORK = {  # overrides -> what the one line must say
     "key": (["trainer.nope=1"], ("trainer.nope: no such key", "epochs_fix", "+trainer.nope=1")),
     "mandatory": (["trainer.lr=???"], ("trainer.lr", "mandatory", "trainer.lr=<value>")),
     "test_off": (["eval.test=false"], ("eval.test=false", "eval.validation=true")),
+    "device": (["trainer.device=tpu"], ("trainer.device must be auto, cpu, cuda or cuda:N, got 'tpu'",)),
+    "no_cuda": (["trainer.device=cuda:7"], ("trainer.device=cuda:7: no such CUDA device here", "trainer.device=auto")),
     "npz": (["dataset.synthetic=null", 'dataset.file="TMP/bad_{split}.npz"'], ("bad_train.npz", "not a readable .npz")),
 }
 
@@ -131,9 +133,8 @@ def test_epochs_below_epochs_fix_is_clamped_with_a_warning(tmp_path: Path, data_
 
 def _trainer_kw(**kw: object) -> dict:
     return {"epochs": 2, "epochs_fix": 1, "lr": 1e-3, "grad_clip": None, "skip_step_above": None, "batch_size": 4,
-            "samples_per_epoch": 8,
-            "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "dtype": "float32", "threads": None,
-            "progress": False, **kw}
+            "samples_per_epoch": 8, "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "dtype": "float32",
+            "device": "cpu", "threads": None, "progress": False, **kw}
 
 
 @pytest.mark.parametrize(("field", "value"), [("lr", float("nan")), ("lr", "1e-3"), ("grad_clip", 0.0),
@@ -148,7 +149,7 @@ def test_trainer_names_the_bad_field(field: str, value: object) -> None:
 class _Batch:
     size = 1
 
-    def to(self, dtype: torch.dtype) -> _Batch:
+    def to(self, device: torch.device, dtype: torch.dtype) -> _Batch:
         return self
 
 

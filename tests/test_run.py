@@ -373,3 +373,16 @@ def test_help_names_the_program_and_its_commands(tmp_path: Path) -> None:
     for cmd in ("python -m wat.run -m ablation=all", "python -m sweeps study=lambdas", "python -m reports.build",
                 "preset=official", "== Config groups"):
         assert cmd in p.stdout, cmd
+
+
+def test_an_explicit_device_runs_the_same_computation_as_auto_here(tmp_path: Path) -> None:
+    """trainer.device: the device-generic path (model, batches and the samples' generator on the device) on
+    this machine's device equals the default; auto resolves to CUDA where there is one."""
+    from wat.train import resolve_device
+
+    here = resolve_device("auto")
+    assert here.type == ("cuda" if torch.cuda.is_available() else "cpu")
+    auto = run(_cfg(tmp_path / "a", ["tracking=none"]))
+    explicit = run(_cfg(tmp_path / "b", ["tracking=none", f"trainer.device={here}"]))
+    for key in ("train_loss", "acc", "fid_te", "div", "div_w", "ade", "pred_len"):
+        assert explicit[key] == auto[key], key

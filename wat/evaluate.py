@@ -63,6 +63,20 @@ StopFn = Callable[[torch.Tensor, torch.Tensor, torch.Generator], torch.Tensor]
 """A method's own stop strategy: ``(motion (N, T, D), action (N,), generator) -> stop frame (N,)``."""
 
 
+def _device(model: Predictor) -> torch.device:
+    """Where the model's parameters are (the CPU for a parameter-free model)."""
+    p = next(model.parameters(), None)
+    return p.device if p is not None else torch.device("cpu")
+
+
+def _sample(model: Predictor, x: torch.Tensor, labels: torch.Tensor, k: int, horizon: int,
+            gen: torch.Generator) -> torch.Tensor:
+    """``model.sample`` on the model's device (``gen`` is a generator there); the samples come back to the CPU,
+    where the stop criterion, the classifier and the metrics run."""
+    dev = _device(model)
+    return model.sample(x.to(dev), labels.to(dev), k, horizon, gen).cpu()
+
+
 def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any], stop_fn: StopFn | None,
            gen: torch.Generator) -> torch.Tensor:
     """Stop frames on the full timeline: the method's strategy if it has one, else eq. 8."""
@@ -104,7 +118,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         (G, K) predicted future lengths; ``ade`` / ``ade_w`` (B,) per history (GT label only).
     """
     rng = np.random.default_rng(seed)
-    gen = torch.Generator().manual_seed(seed)
+    gen = torch.Generator(device=_device(model)).manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
     t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
@@ -122,7 +136,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         b = len(chunk)
         xr = x.repeat_interleave(n_act, dim=0)  # (b*A, t_his, D): every history with every label
         labels = torch.arange(n_act).repeat(b)  # (b*A,)
-        y = model.sample(xr, labels, k, horizon, gen)  # (b*A, K, H, D)
+        y = _sample(model, xr, labels, k, horizon, gen)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
         stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
@@ -199,7 +213,7 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
         the ``t_his`` frames ending at each stop.
     """
     t_his = cur.shape[1]
-    y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
+    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
     full = torch.cat([cur, y], dim=1)
     stop = _stops(full, lab, data_cfg, stop_fn, stop_gen)
     idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (N, t_his) frames up to the stop
@@ -213,7 +227,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
                     ) -> dict[str, float]:
     """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
     rng = np.random.default_rng([seed, 4])
-    gen = torch.Generator().manual_seed(seed + 4)
+    gen = torch.Generator(device=_device(model)).manual_seed(seed + 4)
     stop_gen = torch.Generator().manual_seed(seed + 5)
     t_his, n_act, k, steps = test_set.t_his, len(test_set.actions), int(eval_cfg["k"]), int(eval_cfg["chain_steps"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
@@ -283,7 +297,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     """
     seed = int(eval_cfg["seeds"][0])
     rng = np.random.default_rng([seed, 7])
-    gen = torch.Generator().manual_seed(seed + 7)
+    gen = torch.Generator(device=_device(model)).manual_seed(seed + 7)
     stop_gen = torch.Generator().manual_seed(seed + 8)
     t_his, n_act, n = test_set.t_his, len(test_set.actions), model.fixed_k or int(eval_cfg["figure_samples"])
     horizon = horizon_of(data_cfg)
@@ -292,7 +306,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     x = torch.from_numpy(seq[:t_his]).to(dtype)[None]  # (1, t_his, D)
     model.eval()
     labels = torch.arange(n_act)
-    y = model.sample(x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
+    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
     full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
     lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
     out = {"history": x[0].numpy(), "history_action": np.asarray(ai), "samples": y.numpy(), "lengths": lens.numpy()}

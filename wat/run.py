@@ -299,7 +299,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
         if evaluate_only:  # +checkpoint=...: the weights of a file, no training
-            load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype)
+            load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype, trainer.device)
             rdir.mkdir(parents=True, exist_ok=True)
             fit = {"final": {}}
         else:
@@ -406,7 +406,7 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     data = load_data(data_cfg, paths["data_dir"])
     with torch_global_seed(int(cfg.seed)):
         model = instantiate(cfg.method.model)
-    model.to(dtype=trainer.dtype).load_state_dict(load_checkpoint(rdir / CHECKPOINT)["model"])  # the trained dtype
+    model.to(device=trainer.device, dtype=trainer.dtype).load_state_dict(load_checkpoint(rdir / CHECKPOINT)["model"])
     model.eval()
     classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                       eval_cfg["fid_mode"] == "standard", NullTracker())
@@ -414,7 +414,8 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
 
 
-def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtype: torch.dtype) -> None:
+def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtype: torch.dtype,
+                 device: torch.device) -> None:
     """Put the weights of ``path`` into the config's model, for an evaluate-only run (``+checkpoint=PATH``).
 
     Two kinds of file: a run's ``last.pt`` (ours: the trained config's ``dataset``, ``method`` and
@@ -426,7 +427,7 @@ def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtyp
     """
     from wat.models.official import load_official_wat
 
-    model.to(dtype=dtype)
+    model.to(device=device, dtype=dtype)
     if not zipfile.is_zipfile(path):  # not a torch.save file: the official pickle format
         load_official_wat(path, model)
         return

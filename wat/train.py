@@ -82,6 +82,26 @@ def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
     return ck
 
 
+def resolve_device(device: str) -> torch.device:
+    """``trainer.device`` as a :class:`torch.device`: ``auto`` is CUDA when available, else the CPU.
+
+    Raises:
+        DataError: an unknown value, or a CUDA device this machine does not have (one line).
+    """
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device) if isinstance(device, str) else None
+    except RuntimeError:
+        dev = None
+    if dev is None or dev.type not in ("cpu", "cuda"):
+        raise DataError(f"trainer.device must be auto, cpu, cuda or cuda:N, got {device!r}")
+    if dev.type == "cuda" and (not torch.cuda.is_available() or (dev.index or 0) >= torch.cuda.device_count()):
+        raise DataError(f"trainer.device={device}: no such CUDA device here ({torch.cuda.device_count()} visible); "
+                        "use trainer.device=auto or cpu")
+    return dev
+
+
 def check_same_config(path: Path, meta: Mapping[str, Any], config_hash: str | None) -> None:
     """Raise :class:`DataError` if the checkpoint ``path`` (its ``meta``) was written by another config."""
     if meta.get("config_hash") != config_hash:
@@ -124,6 +144,10 @@ class Trainer:
         val_every: validation loss on the test split every this many epochs (0 disables).
         val_batches: batches of the validation loss.
         dtype: ``float32`` or ``float64``.
+        device: ``auto`` (CUDA when available, else the CPU), ``cpu``, ``cuda`` or ``cuda:N``: where the
+            model and its batches live (the sampler draws on the CPU; the batch moves once per step).
+            On CUDA the logged terms are summed on the device (one transfer per epoch) and a non-finite
+            loss is caught at the end of its epoch instead of at its step.
         threads: torch intra-op threads (None: leave torch's default).
         progress: show a progress bar (it switches itself off when stderr is not a terminal).
 
@@ -134,7 +158,7 @@ class Trainer:
     def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None,
                  skip_step_above: float | None, batch_size: int,
                  samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, dtype: str,
-                 threads: int | None, progress: bool) -> None:
+                 device: str, threads: int | None, progress: bool) -> None:
         def bad(field: str, rule: str, value: Any) -> DataError:
             return DataError(f"trainer.{field} must be {rule}, got {value!r}")
 
@@ -157,6 +181,7 @@ class Trainer:
             raise bad("skip_step_above", "a number > 0 or null", skip_step_above)
         if not isinstance(dtype, str) or dtype not in DTYPES:
             raise bad("dtype", f"one of {sorted(DTYPES)}", dtype)
+        self.device = resolve_device(device)
         if threads is not None and (not integer(threads) or threads < 1):
             raise bad("threads", "an integer >= 1 or null", threads)
         if not isinstance(progress, bool):
@@ -188,26 +213,28 @@ class Trainer:
         """One epoch of optimizer steps; returns the mean loss terms (``train_*``) and step statistics."""
         es = derive_seed(seed, epoch)
         rng = np.random.default_rng(es)  # batches
-        gen = torch.Generator().manual_seed(es)  # reparameterisation noise
-        sums: dict[str, float] = {}
+        gen = torch.Generator(device=self.device).manual_seed(es)  # reparameterisation noise
+        sums: dict[str, torch.Tensor] = {}  # on the device: read once, at the end of the epoch
         t_sample = t_step = 0.0
-        grad_norm = 0.0
+        grad_norm = torch.zeros((), device=self.device)
         rows = skipped = 0
+        on_cpu = self.device.type == "cpu"  # elsewhere no per-step host synchronisation
         with torch_global_seed(es):  # dropout
             for step in range(self.steps):
                 t0 = time.perf_counter()
-                batch = sampler.sample(self.batch_size, rng).to(dtype=self.dtype)
+                batch = sampler.sample(self.batch_size, rng).to(device=self.device, dtype=self.dtype)
                 t1 = time.perf_counter()
                 total, terms = model.loss(batch, gen)
                 skip = self.skip_step_above is not None and not bool(total.abs() <= self.skip_step_above)
                 if not skip:
-                    check_finite(total, epoch, step, terms)
+                    if on_cpu:
+                        check_finite(total, epoch, step, terms)
                     opt.zero_grad(set_to_none=True)
                     total.backward()
                     if self.grad_clip is not None:
                         norm = torch.nn.utils.clip_grad_norm_(model.parameters(), self.grad_clip)  # pre-clip norm
                         skip = self.skip_step_above is not None and not bool(norm <= self.skip_step_above)
-                        grad_norm = float(norm)
+                        grad_norm = norm.detach()
                 t_sample += t1 - t0
                 if skip:  # the loss or gradient norm is NaN, Inf or too large: no step, left out of the means
                     opt.zero_grad(set_to_none=True)
@@ -218,13 +245,17 @@ class Trainer:
                 t_step += time.perf_counter() - t1
                 rows += batch.size
                 for k, v in {"loss": total.detach(), **terms}.items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
+                    sums[k] = sums[k] + v if k in sums else v.clone()
         done = max(self.steps - skipped, 1)
-        metrics = {f"train_{k}": v / done for k, v in sums.items()}
+        means = dict(zip(sums, torch.stack(list(sums.values())).cpu().tolist(), strict=True)) if sums else {}
+        if not on_cpu and not math.isfinite(means.get("loss", 0.0)):
+            raise NonFiniteLossError(f"non-finite loss {means['loss']} in epoch {epoch} (on {self.device}; on the CPU "
+                                     "the step is named)")
+        metrics = {f"train_{k}": v / done for k, v in means.items()}
         if skipped == self.steps:
             raise NonFiniteLossError(f"epoch {epoch}: all {self.steps} steps skipped (loss or gradient norm NaN, Inf "
                                      f"or above trainer.skip_step_above={self.skip_step_above})")
-        metrics.update(grad_norm=grad_norm, rows_per_step=rows / done, skipped_steps=float(skipped),
+        metrics.update(grad_norm=float(grad_norm), rows_per_step=rows / done, skipped_steps=float(skipped),
                        sampler_share=t_sample / max(t_sample + t_step, 1e-12),
                        seconds_per_step=(t_sample + t_step) / self.steps)
         return metrics
@@ -233,11 +264,12 @@ class Trainer:
         """Mean loss terms on ``val_batches`` fixed batches, model in eval mode (BN running stats)."""
         model.eval()
         rng = np.random.default_rng([seed, 10**6])
-        gen = torch.Generator().manual_seed(seed)
+        gen = torch.Generator(device=self.device).manual_seed(seed)
         sums: dict[str, float] = {}
         with torch.no_grad():
             for _ in range(self.val_batches):
-                total, terms = model.loss(sampler.sample(self.batch_size, rng).to(dtype=self.dtype), gen)
+                batch = sampler.sample(self.batch_size, rng).to(device=self.device, dtype=self.dtype)
+                total, terms = model.loss(batch, gen)
                 for k, v in {"loss": total, **terms}.items():
                     sums[k] = sums.get(k, 0.0) + float(v)
         model.train()
@@ -265,7 +297,7 @@ class Trainer:
             torch.set_num_threads(self.threads)
         # under the joblib launcher each job's workers start with OMP_NUM_THREADS = cores // n_jobs
         log.info("training on %d torch threads", torch.get_num_threads())
-        model.to(dtype=self.dtype)
+        model.to(device=self.device, dtype=self.dtype)
         opt, sched = adam_with_schedule(model.parameters(), lr=self.lr, epochs=self.epochs, epochs_fix=self.epochs_fix)
         run_dir.mkdir(parents=True, exist_ok=True)
         last = run_dir / CHECKPOINT

@@ -10,5 +10,6 @@ checkpoint_every: 1
 val_every: 1
 val_batches: 1
 dtype: float32
+device: auto              # auto (CUDA when available) | cpu | cuda | cuda:N
 threads: null
 progress: false

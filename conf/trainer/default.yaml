@@ -11,5 +11,6 @@ checkpoint_every: 5
 val_every: 5
 val_batches: 2
 dtype: float32            # float64 = the official GRAB/NTU/HumanAct12 setting
+device: auto              # auto (CUDA when available) | cpu | cuda | cuda:N
 threads: null
 progress: true
