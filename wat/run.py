@@ -307,7 +307,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
                               val_sampler=data.val_sampler, callbacks=callbacks)
         classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                           eval_cfg["fid_mode"] == "standard", tracker)
-        stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+        stop_fn = method_stop(cfg, data)
         scores: dict[str, float] = {}
         if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
             on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
@@ -372,6 +372,11 @@ def summary(record: RunRecord, n_seeds: int) -> str:
     return "\n".join(lines)
 
 
+def method_stop(cfg: DictConfig, data: RunData) -> Any:
+    """The method's own stop strategy built on the training data (``method.stop``), or None (eq. 8)."""
+    return None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+
+
 def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], dtype: torch.dtype,
                         classifier: EvalClassifier, stop_fn: Any, samples_path: Path) -> tuple[dict[str, float], Path]:
     """The protocol on the test split, and the figure samples (:data:`SAMPLES`) written to ``samples_path``.
@@ -406,11 +411,10 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     data = load_data(data_cfg, paths["data_dir"])
     with torch_global_seed(int(cfg.seed)):
         model = instantiate(cfg.method.model)
-    model.to(device=trainer.device, dtype=trainer.dtype).load_state_dict(load_checkpoint(rdir / CHECKPOINT)["model"])
-    model.eval()
+    load_weights(model, rdir / CHECKPOINT, resolved, trainer.dtype, trainer.device)
     classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                       eval_cfg["fid_mode"] == "standard", NullTracker())
-    stop_fn = None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+    stop_fn = method_stop(cfg, data)
     return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
 
 
