@@ -37,8 +37,9 @@ from wat.losses import RECONSTRUCTION_REDUCTIONS
 from wat.metrics.stop import stop_frames
 from wat.models.cvae import LOSS_TERMS
 from wat.models.predictor import Predictor
+from wat.precision import PRECISIONS
 from wat.tracking import MLflowTracker, NullTracker, tracking_uri
-from wat.train import DTYPES, Trainer, lr_factor
+from wat.train import Trainer, lr_factor
 
 register_resolvers()
 
@@ -235,7 +236,8 @@ def check_build(cfg: DictConfig, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
     assert trainer.lr == r["method"]["lr"] > 0
     assert (trainer.epochs, trainer.epochs_fix, trainer.batch_size) == (tr["epochs"], tr["epochs_fix"],
                                                                        tr["batch_size"])
-    assert trainer.steps == max(1, tr["samples_per_epoch"] // tr["batch_size"]) and trainer.dtype == DTYPES[tr["dtype"]]
+    assert trainer.steps == max(1, tr["samples_per_epoch"] // tr["batch_size"])
+    assert trainer.precision == PRECISIONS[tr["precision"]]
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     t = r["tracking"]
     uri = tracking_uri(t, str(tmp_path))
@@ -293,12 +295,12 @@ _PAPER_TO_RELEASED = {"dataset.sampler.step": 0.08, "method.model.smooth_squared
                       "preset.smooth_squared": False, **_EVAL_PAPER}
 _BIG = {"d_ff": 1024, "d_model": 256, "n_layer": 8, "nz": 256}
 PRESET_OFFICIAL = {  # (dataset, backbone) -> every value preset=official changes, by hand from the released code
-    ("grab", "transformer"): {**_PAPER_TO_RELEASED, "trainer.dtype": "float64", "trainer.grad_clip": None,
+    ("grab", "transformer"): {**_PAPER_TO_RELEASED, "trainer.precision": "fp64", "trainer.grad_clip": None,
                               **{f"{node}.{k}": v for node in ("dataset.transformer", "backbone.net",
                                                                 "method.model.backbone") for k, v in _BIG.items()}},
     ("babel", "rnn"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0, "trainer.skip_step_above": 1e5,
                        **{f"dataset.transformer.{k}": v for k, v in _BIG.items()}},
-    ("synthetic", "rnn"): {**_PAPER_TO_RELEASED, "trainer.dtype": "float64", "trainer.grad_clip": None},
+    ("synthetic", "rnn"): {**_PAPER_TO_RELEASED, "trainer.precision": "fp64", "trainer.grad_clip": None},
     ("synthetic_babel", "transformer"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0,
                                          "trainer.skip_step_above": 1e5},  # the embedded sizes stay
 }

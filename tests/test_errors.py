@@ -62,7 +62,7 @@ def _fails_with(p: subprocess.CompletedProcess, tmp: Path, needles: tuple[str, .
 BEFORE_ANY_WORK = {  # overrides -> what the one line must say
     "lr": (["trainer.lr=-1"], ("trainer.lr must be a number > 0, got -1",)),
     "epochs": (["trainer.epochs=0"], ("trainer.epochs must be an integer >= 1, got 0",)),
-    "dtype": (["trainer.dtype=float16"], ("trainer.dtype", "float32", "'float16'")),
+    "precision": (["trainer.precision=fp16"], ("trainer.precision", "bf16", "'fp16'")),
     "batch_size": (["trainer.batch_size=0"], ("trainer.batch_size must be an integer >= 1, got 0",)),
     "fid_mode": (["eval.fid_mode=foo"], ("eval.fid_mode", "'paper'", "'foo'")),
     "k": (["eval.k=0"], ("eval.k must be an integer >= 2, got 0",)),
@@ -133,7 +133,7 @@ def test_epochs_below_epochs_fix_is_clamped_with_a_warning(tmp_path: Path, data_
 
 def _trainer_kw(**kw: object) -> dict:
     return {"epochs": 2, "epochs_fix": 1, "lr": 1e-3, "grad_clip": None, "skip_step_above": None, "batch_size": 4,
-            "samples_per_epoch": 8, "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "dtype": "float32",
+            "samples_per_epoch": 8, "checkpoint_every": 1, "val_every": 1, "val_batches": 1, "precision": "fp32",
             "device": "cpu", "threads": None, "progress": False, **kw}
 
 

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1] / "wat"
 
 LAYERS = [
     {"wat.types", "wat.files", "wat.rng", "wat.errors"},  # leaves
-    {"wat.losses", "wat.metrics", "wat.tracking", "wat.readers"},
+    {"wat.losses", "wat.metrics", "wat.tracking", "wat.readers", "wat.precision"},
     {"wat.config", "wat.data"},
     {"wat.models"},
     {"wat.train"},

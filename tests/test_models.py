@@ -519,11 +519,45 @@ def test_fused_kernel_equals_the_reference_kernel_in_values_and_gradients(use_bn
     torch.testing.assert_close(s_f, s_r, rtol=0, atol=1e-10)
 
 
-def test_auto_kernel_is_fused_on_the_cpu_and_reference_under_autocast() -> None:
+def test_auto_kernel_is_fused_on_the_cpu_also_under_autocast() -> None:
     bb = make_rnn(kernel="auto")
     assert bb.fused
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        assert not bb.fused
+        assert bb.fused
     assert not make_rnn(kernel="reference").fused and make_rnn(kernel="fused").fused
     with pytest.raises(ValueError, match="kernel must be one of"):
         make_rnn(kernel="cudnn")
+
+
+def _loss_and_grads(model: WAT, batch: MotionBatch, bf16: bool) -> tuple[Tensor, dict[str, Tensor], Tensor]:
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        total, terms = model.loss(batch, torch.Generator().manual_seed(5))
+    grads = torch.autograd.grad(total, list(model.parameters()))
+    assert all(g.dtype == torch.float32 for g in grads)  # the float32 master weights get float32 gradients
+    return total, terms, torch.cat([g.flatten() for g in grads])
+
+
+def test_bf16_autocast_keeps_float32_losses_and_the_fused_kernel_is_as_close_as_autocast_itself() -> None:
+    """trainer.precision=bf16: under bfloat16 autocast every loss term is float32 (wat.losses.full_precision) and
+    the fused kernel is as close to the float32 loss and gradient as the reference kernel under the same autocast
+    (plain nn.GRU / nn.GRUCell, whose GEMMs autocast casts): within 1.25x its gradient error + 0.01. On this tiny
+    random model bfloat16 itself moves the loss by ~1e-2 and the gradient by 7-10 % of its norm for both kernels
+    (on the benchmark's 64-row shape: 4e-4 and 0.6 % fused, 6e-4 and 1.5 % reference)."""
+    torch.manual_seed(0)
+    fused = make_wat(make_rnn(kernel="fused"))
+    reference = make_wat(make_rnn(kernel="reference"))
+    reference.load_state_dict(fused.state_dict())
+    batch = make_batch()
+    t32, _, g32 = _loss_and_grads(reference, batch, bf16=False)
+    err = {}
+    for name, model in (("fused", fused), ("reference", reference)):
+        total, terms, g = _loss_and_grads(model, batch, bf16=True)
+        assert total.dtype == torch.float32 and all(v.dtype == torch.float32 for v in terms.values())
+        err[name] = (float((total - t32).abs() / t32.abs()), float((g - g32).norm() / g32.norm()))
+        assert err[name][0] < 2e-2 and err[name][1] < 0.2, (name, err[name])
+        assert err[name][1] > 0  # bfloat16 really ran: the gradient is not the float32 one
+    assert err["fused"][1] <= 1.25 * err["reference"][1] + 1e-2, err
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        s_f = fused.eval().sample(batch.history, batch.action, 3, H, torch.Generator().manual_seed(6))
+        s_r = reference.eval().sample(batch.history, batch.action, 3, H, torch.Generator().manual_seed(6))
+    torch.testing.assert_close(s_f.float(), s_r.float(), rtol=0, atol=5e-2)

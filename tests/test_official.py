@@ -120,7 +120,7 @@ def test_evaluate_only_run_of_a_released_checkpoint(tmp_path: Path, monkeypatch:
     _grab_like_files(tmp_path / "data")
     cfg = compose_cfg([f"paths.output_dir={tmp_path / 'out'}", f"paths.data_dir={tmp_path / 'data'}",
                        f"paths.official_dir={official_clone()}", "dataset=grab", "dataset.val=null", *FAST,
-                       "trainer.dtype=float64", "eval.chain_steps=0", "eval.histories_per_action=1",
+                       "trainer.precision=fp64", "eval.chain_steps=0", "eval.histories_per_action=1",
                        f"+checkpoint={ck}"])
     rec = execute(cfg)
     assert np.isfinite(rec.metrics["acc"]) and np.isfinite(rec.metrics["fid_te"]) and "train_loss" not in rec.metrics

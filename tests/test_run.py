@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -386,3 +387,23 @@ def test_an_explicit_device_runs_the_same_computation_as_auto_here(tmp_path: Pat
     explicit = run(_cfg(tmp_path / "b", ["tracking=none", f"trainer.device={here}"]))
     for key in ("train_loss", "acc", "fid_te", "div", "div_w", "ade", "pred_len"):
         assert explicit[key] == auto[key], key
+
+
+def test_bf16_trains_float32_weights_with_bfloat16_products_and_scores_in_float32(tmp_path: Path) -> None:
+    """trainer.precision=bf16 end to end: the checkpoint holds float32 weights, every logged loss and metric is
+    finite, and the run differs from the fp32 run (bfloat16 really ran) by little: the first epoch's mean loss
+    (same batches, same initial weights) within 2 %."""
+    from wat.train import load_checkpoint
+
+    fp32 = run(_cfg(tmp_path, ["tracking=none"]))
+    bf16 = run(_cfg(tmp_path, ["tracking=none", "trainer.precision=bf16"]))
+    assert all(math.isfinite(v) for v in bf16.values())
+    assert bf16["train_loss"] != fp32["train_loss"]
+    runs = sorted((tmp_path / "out" / "runs").rglob("last.pt"))
+    assert len(runs) == 2
+    firsts = []
+    for path in runs:
+        ck = load_checkpoint(path)
+        assert all(v.dtype == torch.float32 for v in ck["model"].values() if v.is_floating_point())
+        firsts.append(ck["history"][0]["train_loss"])
+    assert firsts[0] != firsts[1] and abs(firsts[0] - firsts[1]) <= 0.02 * abs(firsts[0])

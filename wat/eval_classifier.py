@@ -204,8 +204,11 @@ def _load_official(files: Mapping[str, Path], centered: bool) -> EvalClassifier:
 
 
 def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                         centered: bool, tracker: Any) -> EvalClassifier:
-    """The classifier and GT statistics for this dataset (see the module docstring).
+                         centered: bool, tracker: Any, device: torch.device | str = "cpu") -> EvalClassifier:
+    """The classifier and GT statistics for this dataset (see the module docstring), the classifier on ``device``.
+
+    A classifier this project trains is trained and its GT statistics computed on the CPU (once per
+    dataset; cached), then moved; the evaluation runs it on ``device``.
 
     Args:
         data_cfg: the resolved ``dataset`` config node (``classifier`` settings, ``official_classifier``).
@@ -214,7 +217,15 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         output_dir: where trained classifiers are cached (``paths.output_dir``).
         centered: FID mode (see :class:`EvalClassifier`).
         tracker: receives the classifier's own accuracies.
+        device: where the returned classifier's model is.
     """
+    out = _load_eval_classifier(data_cfg, train, test, output_dir, centered, tracker)
+    out.model.to(device)
+    return out
+
+
+def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
+                          centered: bool, tracker: Any) -> EvalClassifier:
     official = official_files(data_cfg)
     if official is not None:
         return _load_official(official, centered)

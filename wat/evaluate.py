@@ -56,6 +56,7 @@ from wat.metrics import (
 )
 from wat.models.classifier import classify
 from wat.models.predictor import Predictor
+from wat.precision import Precision
 
 log = logging.getLogger("wat.evaluate")
 
@@ -70,11 +71,16 @@ def _device(model: Predictor) -> torch.device:
 
 
 def _sample(model: Predictor, x: torch.Tensor, labels: torch.Tensor, k: int, horizon: int,
-            gen: torch.Generator) -> torch.Tensor:
-    """``model.sample`` on the model's device (``gen`` is a generator there); the samples come back to the CPU,
-    where the stop criterion, the classifier and the metrics run."""
+            gen: torch.Generator, precision: Precision) -> torch.Tensor:
+    """``model.sample`` on the model's device (``gen`` is a generator there) under ``precision``'s autocast.
+
+    The samples stay on that device, in ``precision.dtype`` (float32 under bf16), where the stop criterion, the
+    classifier and the metrics run (the Fréchet distance itself is computed on the CPU in float64).
+    """
     dev = _device(model)
-    return model.sample(x.to(dev), labels.to(dev), k, horizon, gen).cpu()
+    with precision.autocast(dev):
+        y = model.sample(x.to(dev), labels.to(dev), k, horizon, gen)
+    return y.to(precision.dtype)
 
 
 def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any], stop_fn: StopFn | None,
@@ -97,34 +103,40 @@ def draw_histories(dataset: MotionDataset, per_action: int, rng: np.random.Gener
     return out
 
 
-def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-    """GT futures of drawn histories, zero-padded: ``(B, T_max, D)`` and their lengths ``(B,)``."""
-    lens = torch.tensor([len(s) - t_his for _, s in hist])
-    out = torch.zeros(len(hist), int(lens.max()), hist[0][1].shape[1], dtype=dtype)
+def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtype, device: torch.device | str = "cpu"
+               ) -> tuple[torch.Tensor, torch.Tensor]:
+    """GT futures of drawn histories, zero-padded: ``(B, T_max, D)`` and their lengths ``(B,)``, on ``device``."""
+    lens = np.array([len(s) - t_his for _, s in hist])
+    out = np.zeros((len(hist), int(lens.max()), hist[0][1].shape[1]))
     for j, (_, s) in enumerate(hist):
-        out[j, : len(s) - t_his] = torch.from_numpy(s[t_his:]).to(dtype)
-    return out, lens
+        out[j, : len(s) - t_his] = s[t_his:]
+    return (torch.from_numpy(out).to(device=device, dtype=dtype),
+            torch.from_numpy(lens).to(device=device, dtype=torch.int64))
 
 
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-                  seed: int, dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+                  seed: int, precision: Precision, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
                   ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """All metrics for one evaluation seed (see the module docstring).
+
+    Everything runs on the model's device (the per-group values are read back once, at the end); the
+    classifier reads the motions on its own device.
 
     Returns:
         ``(metrics, groups)``: the seed's metric values, and per (history, label) group ``g`` of
         ``G = histories x labels`` groups: ``label`` (G,), ``div`` (G,), ``div_w`` (G,), ``lengths``
         (G, K) predicted future lengths; ``ade`` / ``ade_w`` (B,) per history (GT label only).
     """
+    dev, dtype = _device(model), precision.dtype
     rng = np.random.default_rng(seed)
-    gen = torch.Generator(device=_device(model)).manual_seed(seed)
+    gen = torch.Generator(device=dev).manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
     t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["histories_per_action"]), rng)
-    per_group: dict[str, list[float]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped",
-                                                          "gt_len")}
+    per_group: dict[str, list[torch.Tensor]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped",
+                                                                "gt_len")}
     group_lens: list[torch.Tensor] = []
     feats: list[torch.Tensor] = []
     hits: list[torch.Tensor] = []
@@ -132,43 +144,44 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     bh = int(eval_cfg["batch_histories"])
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
-        x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(dtype)  # (b, t_his, D)
+        x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(device=dev, dtype=dtype)  # (b, t_his, D)
         b = len(chunk)
         xr = x.repeat_interleave(n_act, dim=0)  # (b*A, t_his, D): every history with every label
-        labels = torch.arange(n_act).repeat(b)  # (b*A,)
-        y = _sample(model, xr, labels, k, horizon, gen)  # (b*A, K, H, D)
+        labels = torch.arange(n_act, device=dev).repeat(b)  # (b*A,)
+        y = _sample(model, xr, labels, k, horizon, gen, precision)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
         stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
-        per_group["div"] += diversity(y[:, :, :div_frames]).tolist()
-        per_group["div_w"] += diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])).tolist()
+        per_group["div"].append(diversity(y[:, :, :div_frames]))
+        per_group["div_w"].append(diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])))
         if classifier is not None:
             f, ok = _classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
         group_lens.append(lens)
-        per_group["pred_len"] += lens.float().mean(1).tolist()
-        per_group["stopped"] += (lens < horizon).float().mean(1).tolist()
-        gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)])
-        gt_pad, gt_len = gt_futures(chunk, t_his, dtype)
-        per_group["gt_len"] += gt_len.float().repeat_interleave(n_act).tolist()  # per group: its history's GT length
+        per_group["pred_len"].append(lens.float().mean(1))
+        per_group["stopped"].append((lens < horizon).float().mean(1))
+        gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)], device=dev)
+        gt_pad, gt_len = gt_futures(chunk, t_his, dtype, dev)
+        per_group["gt_len"].append(gt_len.float().repeat_interleave(n_act))  # per group: its history's GT length
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
-        per_group["ade"] += ade(y_gt, gt_pad, gt_len).tolist()
-        per_group["ade_w"] += ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len).tolist()
-    out = {m: float(np.mean(v)) for m, v in per_group.items()}
+        per_group["ade"].append(ade(y_gt, gt_pad, gt_len))
+        per_group["ade_w"].append(ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len))
+    values = {m: torch.cat(v).double().cpu().numpy() for m, v in per_group.items()}  # one transfer per metric
+    out = {m: float(np.mean(v)) for m, v in values.items()}
     if classifier is not None:
         out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
-    groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).numpy(),
-              **{m: np.asarray(per_group[m]) for m in ("div", "div_w", "ade", "ade_w")}}
+    groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).cpu().numpy(),
+              **{m: values[m] for m in ("div", "div_w", "ade", "ade_w")}}
     return out, groups
 
 
 def _classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
               ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames."""
+    """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames (float64, CPU)."""
     dt = next(p.model.parameters()).dtype
-    f, logits = classify(p.model, motion.to(dt), stop, 512)
-    return f, logits.argmax(1) == label
+    f, logits = classify(p.model, motion.to(dt), stop, 512)  # on the classifier's device, returned on the CPU
+    return f, logits.argmax(1) == label.to(logits.device)
 
 
 _WARNED_SINGULAR: list[bool] = []
@@ -201,7 +214,7 @@ def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Ten
 
 
 def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, data_cfg: Mapping[str, Any],
-                stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator
+                stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator, precision: Precision
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One step of a label-sequence recursion for ``N`` chains with histories ``cur`` (N, t_his, D).
 
@@ -213,34 +226,36 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
         the ``t_his`` frames ending at each stop.
     """
     t_his = cur.shape[1]
-    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
+    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen, precision)[:, 0]  # (N, H, D)
     full = torch.cat([cur, y], dim=1)
     stop = _stops(full, lab, data_cfg, stop_fn, stop_gen)
-    idx = stop[:, None] - torch.arange(t_his - 1, -1, -1)[None, :]  # (N, t_his) frames up to the stop
+    idx = stop[:, None] - torch.arange(t_his - 1, -1, -1, device=stop.device)[None, :]  # (N, t_his) up to the stop
     return y, full, stop, torch.gather(full, 1, idx[:, :, None].expand(-1, -1, full.shape[-1]))
 
 
 @torch.no_grad()
 def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-                    seed: int, dtype: torch.dtype, classifier: EvalClassifier | None,
+                    seed: int, precision: Precision, classifier: EvalClassifier | None,
                     stop_fn: StopFn | None = None
                     ) -> dict[str, float]:
-    """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions."""
+    """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions (on the model's
+    device, as :func:`evaluate_seed`)."""
+    dev = _device(model)
     rng = np.random.default_rng([seed, 4])
-    gen = torch.Generator(device=_device(model)).manual_seed(seed + 4)
+    gen = torch.Generator(device=dev).manual_seed(seed + 4)
     stop_gen = torch.Generator().manual_seed(seed + 5)
     t_his, n_act, k, steps = test_set.t_his, len(test_set.actions), int(eval_cfg["k"]), int(eval_cfg["chain_steps"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["chain_histories_per_action"]), rng)
-    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(dtype)  # (B, t_his, D)
+    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(device=dev, dtype=precision.dtype)  # (B, t_his, D)
     b = len(hist)
-    labels = torch.from_numpy(rng.integers(n_act, size=(b, steps)))  # (B, S) random label sequences
+    labels = torch.from_numpy(rng.integers(n_act, size=(b, steps))).to(dev)  # (B, S) random label sequences
     cur = x.repeat_interleave(k, dim=0)  # (B*K, t_his, D): chain histories
     out: dict[str, float] = {}
     model.eval()
     for s in range(steps):
         lab = labels[:, s].repeat_interleave(k)  # (B*K,)
-        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
+        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen, precision)
         lens = stop_lengths(stop, t_his).view(b, k)
         yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
@@ -255,7 +270,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
 
 
 def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-             dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+             precision: Precision, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
              ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics as mean and std over ``eval_cfg['seeds']``, plus each seed's value (``<name>_seed<s>``).
 
@@ -267,10 +282,11 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     """
     per_seed, groups = {}, []
     for s in eval_cfg["seeds"]:
-        per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn)
+        per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), precision, classifier, stop_fn)
         groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
         if int(eval_cfg["chain_steps"]) > 0:
-            per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn))
+            per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), precision, classifier,
+                                               stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
         mean, std = mean_std([v[m] for v in per_seed.values()])
@@ -282,7 +298,7 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
 
 @torch.no_grad()
 def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-             dtype: torch.dtype, stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
+             precision: Precision, stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
     """A few samples from one fixed test history, for the qualitative figures (Fig. 1, 4, 5).
 
     The history is drawn with ``eval_cfg['seeds'][0]`` only, so every method evaluated on the same test
@@ -297,30 +313,32 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     """
     seed = int(eval_cfg["seeds"][0])
     rng = np.random.default_rng([seed, 7])
-    gen = torch.Generator(device=_device(model)).manual_seed(seed + 7)
+    dev = _device(model)
+    gen = torch.Generator(device=dev).manual_seed(seed + 7)
     stop_gen = torch.Generator().manual_seed(seed + 8)
     t_his, n_act, n = test_set.t_his, len(test_set.actions), model.fixed_k or int(eval_cfg["figure_samples"])
     horizon = horizon_of(data_cfg)
     hist = draw_histories(test_set, 1, rng)
     ai, seq = hist[int(rng.integers(len(hist)))]
-    x = torch.from_numpy(seq[:t_his]).to(dtype)[None]  # (1, t_his, D)
+    x = torch.from_numpy(seq[:t_his]).to(device=dev, dtype=precision.dtype)[None]  # (1, t_his, D)
     model.eval()
-    labels = torch.arange(n_act)
-    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
+    labels = torch.arange(n_act, device=dev)
+    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen, precision)  # (A, n, H, D)
     full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
     lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
-    out = {"history": x[0].numpy(), "history_action": np.asarray(ai), "samples": y.numpy(), "lengths": lens.numpy()}
+    out = {"history": x[0].cpu().numpy(), "history_action": np.asarray(ai), "samples": y.cpu().numpy(),
+           "lengths": lens.cpu().numpy()}
     steps = int(eval_cfg["chain_steps"])
     chain_labels = rng.integers(n_act, size=steps)
     cur = x.expand(n, -1, -1)
     ys, ls = [], []
     for s in range(steps):
-        lab = torch.full((n,), int(chain_labels[s]))
-        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
+        lab = torch.full((n,), int(chain_labels[s]), device=dev)
+        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen, precision)
         ys.append(yc)
         ls.append(stop_lengths(stop, t_his))
     d = x.shape[-1]
     out.update(chain_labels=chain_labels,
-               chain=torch.stack(ys).numpy() if ys else np.zeros((0, n, horizon, d), np.float32),
-               chain_lengths=torch.stack(ls).numpy() if ls else np.zeros((0, n), np.int64))
+               chain=torch.stack(ys).cpu().numpy() if ys else np.zeros((0, n, horizon, d), np.float32),
+               chain_lengths=torch.stack(ls).cpu().numpy() if ls else np.zeros((0, n), np.int64))
     return out

@@ -27,8 +27,10 @@ sub-gradient where the vector is exactly zero, instead of the ``0 * inf = NaN`` 
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from typing import TypeVar
 
 import torch
 from torch import Tensor
@@ -38,6 +40,30 @@ RECONSTRUCTION_REDUCTIONS: tuple[str, ...] = ("pooled", "per_sequence")
 
 _MASK_EPS = 1e-10
 """Lower bound on a mask count, used only so that an all-zero mask gives ``0 / eps = 0`` instead of NaN."""
+
+
+_F = TypeVar("_F", bound=Callable[..., Tensor])
+_LOW = (torch.bfloat16, torch.float16)
+
+
+def full_precision(fn: _F) -> _F:
+    """Run a loss function outside autocast, its bfloat16/float16 tensor arguments promoted to float32.
+
+    Under ``trainer.precision=bf16`` (:mod:`wat.precision`) a model's forward runs in autocast and its
+    outputs may be bfloat16; every loss term is still computed and reduced in float32.  Other dtypes
+    (float32, float64) pass through unchanged, so the function is exactly itself outside autocast.
+    """
+
+    def up(v: object) -> object:
+        return v.float() if isinstance(v, Tensor) and v.dtype in _LOW else v
+
+    @functools.wraps(fn)
+    def wrapper(*args: object, **kwargs: object) -> Tensor:
+        dev = next((v.device.type for v in (*args, *kwargs.values()) if isinstance(v, Tensor)), "cpu")
+        with torch.autocast(device_type=dev, enabled=False):
+            return fn(*map(up, args), **{k: up(v) for k, v in kwargs.items()})
+
+    return wrapper  # type: ignore[return-value]
 
 
 def _safe_norm(x: Tensor, dim: int = -1) -> Tensor:
@@ -97,6 +123,7 @@ def dct_matrix(n: int, dtype: torch.dtype = torch.float64, device=None) -> Tenso
     return (w * d).to(dtype=dtype, device=device)
 
 
+@full_precision
 def reconstruction(pred: Tensor, target: Tensor, mask: Tensor, reduction: str) -> Tensor:
     """Masked squared-L2 reconstruction loss (paper eq. 3, 5 and 7).
 
@@ -142,6 +169,7 @@ def reconstruction(pred: Tensor, target: Tensor, mask: Tensor, reduction: str) -
     return per_row.mean()
 
 
+@full_precision
 def dct_smoothness(history: Tensor, pred: Tensor, length: int, n_basis: int, squared: bool) -> Tensor:
     """DCT temporal-smoothness prior across the history/prediction junction (paper eq. 4).
 
@@ -192,6 +220,7 @@ def dct_smoothness(history: Tensor, pred: Tensor, length: int, n_basis: int, squ
     return per_frame.mean()
 
 
+@full_precision
 def last_frame_smoothness(history: Tensor, pred: Tensor) -> Tensor:
     """Official extra junction term ``mean_b ||x_N - yhat_1||_2`` (not squared; not in paper eq. 6).
 
@@ -217,6 +246,7 @@ def last_frame_smoothness(history: Tensor, pred: Tensor) -> Tensor:
     return _safe_norm(history[:, -1] - pred[:, 0], dim=-1).mean()
 
 
+@full_precision
 def kl_gaussians(mu_q: Tensor, logvar_q: Tensor, mu_p: Tensor, logvar_p: Tensor) -> Tensor:
     """KL between diagonal Gaussians, summed over latent dims, per row (paper eq. 2).
 

@@ -3,7 +3,8 @@
 * Adam with the official schedule (:func:`adam_with_schedule`): constant lr for ``epochs_fix``
   epochs, then linear decay ``lr(e) = lr0 * (1 - max(0, e - epochs_fix) / (epochs - epochs_fix + 1))``.
 * Gradient clipping *before* the optimizer step (the official GRAB/NTU script clips after it, a no-op).
-* float32 by default, float64 as an option.
+* ``precision`` (:mod:`wat.precision`): float32 by default; bfloat16 autocast around the forward with float32
+  master weights and losses; float64.
 * Randomness: each epoch derives its own ``numpy`` generator (batches) and ``torch`` generator
   (reparameterisation noise) from ``(seed, epoch)``, and runs with torch's global generator seeded
   from the same pair for dropout (:func:`wat.rng.torch_global_seed`). So resuming at an epoch
@@ -36,13 +37,13 @@ from wat.data.training_sampler import TrainingSampler
 from wat.errors import DataError
 from wat.files import atomic_write
 from wat.models.predictor import Predictor
+from wat.precision import precision as parse_precision
 from wat.readers import read_torch
 from wat.rng import derive_seed, torch_global_seed
 from wat.tracking import Tracker, signals_deferred
 
 log = logging.getLogger(__name__)
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
 CHECKPOINT = "last.pt"
 """File name of a run's checkpoint in its run directory (and of its MLflow artifact)."""
 EpochCallback = Callable[[int, Mapping[str, float]], None]
@@ -143,7 +144,8 @@ class Trainer:
         checkpoint_every: checkpoint period in epochs (and always at the end).
         val_every: validation loss on the test split every this many epochs (0 disables).
         val_batches: batches of the validation loss.
-        dtype: ``float32`` or ``float64``.
+        precision: ``fp32``, ``bf16`` (autocast around each forward; float32 weights, batches and losses) or
+            ``fp64`` (:mod:`wat.precision`).
         device: ``auto`` (CUDA when available, else the CPU), ``cpu``, ``cuda`` or ``cuda:N``: where the
             model and its batches live (the sampler draws on the CPU; the batch moves once per step).
             On CUDA the logged terms are summed on the device (one transfer per epoch) and a non-finite
@@ -157,7 +159,7 @@ class Trainer:
 
     def __init__(self, *, epochs: int, epochs_fix: int, lr: float, grad_clip: float | None,
                  skip_step_above: float | None, batch_size: int,
-                 samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, dtype: str,
+                 samples_per_epoch: int, checkpoint_every: int, val_every: int, val_batches: int, precision: str,
                  device: str, threads: int | None, progress: bool) -> None:
         def bad(field: str, rule: str, value: Any) -> DataError:
             return DataError(f"trainer.{field} must be {rule}, got {value!r}")
@@ -179,8 +181,7 @@ class Trainer:
             raise bad("grad_clip", "a number > 0 or null", grad_clip)
         if skip_step_above is not None and (not number(skip_step_above) or skip_step_above <= 0):
             raise bad("skip_step_above", "a number > 0 or null", skip_step_above)
-        if not isinstance(dtype, str) or dtype not in DTYPES:
-            raise bad("dtype", f"one of {sorted(DTYPES)}", dtype)
+        self.precision = parse_precision(precision)
         self.device = resolve_device(device)
         if threads is not None and (not integer(threads) or threads < 1):
             raise bad("threads", "an integer >= 1 or null", threads)
@@ -198,7 +199,7 @@ class Trainer:
         self.checkpoint_every = checkpoint_every
         self.val_every = val_every
         self.val_batches = val_batches
-        self.dtype = DTYPES[dtype]
+        self.dtype = self.precision.dtype  # parameters and batches
         self.threads = threads
         self.progress = progress
 
@@ -224,7 +225,8 @@ class Trainer:
                 t0 = time.perf_counter()
                 batch = sampler.sample(self.batch_size, rng).to(device=self.device, dtype=self.dtype)
                 t1 = time.perf_counter()
-                total, terms = model.loss(batch, gen)
+                with self.precision.autocast(self.device):
+                    total, terms = model.loss(batch, gen)
                 skip = self.skip_step_above is not None and not bool(total.abs() <= self.skip_step_above)
                 if not skip:
                     if on_cpu:
@@ -269,7 +271,8 @@ class Trainer:
         with torch.no_grad():
             for _ in range(self.val_batches):
                 batch = sampler.sample(self.batch_size, rng).to(device=self.device, dtype=self.dtype)
-                total, terms = model.loss(batch, gen)
+                with self.precision.autocast(self.device):
+                    total, terms = model.loss(batch, gen)
                 for k, v in {"loss": total, **terms}.items():
                     sums[k] = sums.get(k, 0.0) + float(v)
         model.train()
@@ -281,7 +284,7 @@ class Trainer:
         """Train (resuming from ``run_dir/last.pt`` if present) and return a summary.
 
         Args:
-            model: the predictor (moved to ``dtype`` here).
+            model: the predictor (moved to the device and to ``precision``'s dtype here).
             sampler: training batches.
             seed: the run's seed.
             run_dir: where checkpoints go.

@@ -33,10 +33,10 @@ rnn:
 # The authors' evaluation classifier and ground-truth statistics, read in place from a clone of the official
 # repository (paths.official_dir): <dir>/models/vae_0500.p, <dir>/results/epo500_seed0_{train,test}.npz
 transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes (the official ones: preset=official)
-# What the released code does on grab (preset=official applies it; docs/deviations.md): its dtype, its clipping
+# What the released code does on grab (preset=official applies it; docs/deviations.md): its precision, its clipping
 # and step skipping, its transformer sizes (width 256, 8 layers, feed-forward 1024)
 official:
-  dtype: float64
+  precision: fp64
   grad_clip: null
   skip_step_above: null
   transformer: {nz: 256, d_model: 256, n_layer: 8, d_ff: 1024}

@@ -51,10 +51,10 @@ rnn:
   nh_rnn: 128
   nh_mlp: [300, 200]
 transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes
-# preset=official on this preset: the released code's BABEL settings (dtype, clipping, step skipping); the
+# preset=official on this preset: the released code's BABEL settings (precision, clipping, step skipping); the
 # transformer keeps the sizes above (the official 256-wide, 8-layer stacks are sized for the real data)
 official:
-  dtype: float32
+  precision: fp32
   grad_clip: 200.0
   skip_step_above: 1.0e+5
   transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}

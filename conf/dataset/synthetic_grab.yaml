@@ -47,10 +47,10 @@ rnn:
   nh_rnn: 128
   nh_mlp: [300, 200]
 transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}   # the transformer backbone's sizes
-# preset=official on this preset: the released code's GRAB settings (dtype, clipping, step skipping); the
+# preset=official on this preset: the released code's GRAB settings (precision, clipping, step skipping); the
 # transformer keeps the sizes above (the official 256-wide, 8-layer stacks are sized for the real data)
 official:
-  dtype: float64
+  precision: fp64
   grad_clip: null
   skip_step_above: null
   transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}

@@ -9,7 +9,7 @@ samples_per_epoch: 8
 checkpoint_every: 1
 val_every: 1
 val_batches: 1
-dtype: float32
+precision: fp32
 device: auto              # auto (CUDA when available) | cpu | cuda | cuda:N
 threads: null
 progress: false

@@ -10,7 +10,7 @@ samples_per_epoch: ${dataset.train.samples_per_epoch}
 checkpoint_every: 5
 val_every: 5
 val_batches: 2
-dtype: float32            # float64 = the official GRAB/NTU/HumanAct12 setting
+precision: fp32           # fp32 | bf16 (autocast: bfloat16 matmuls, float32 weights and losses) | fp64 (the official GRAB/NTU/HumanAct12 setting)
 device: auto              # auto (CUDA when available) | cpu | cuda | cuda:N
 threads: null
 progress: true

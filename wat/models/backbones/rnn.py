@@ -16,9 +16,9 @@ function, with a batch-first API:
 This file is the model as a reader should see it: the ``reference`` kernel is plain ``nn.GRU`` and an
 ``nn.GRUCell`` loop (cuDNN on CUDA, any dtype, autocast). The same functions, computed by hand-written
 recurrences that are much faster on a CPU, are the ``fused`` kernel in
-:mod:`wat.models.backbones.rnn_fused`; ``kernel`` chooses (``auto``: fused on the CPU without autocast,
-reference otherwise). Both hold the same parameters, so a checkpoint does not depend on the kernel; the
-tests check that they agree in values and gradients.
+:mod:`wat.models.backbones.rnn_fused`; ``kernel`` chooses (``auto``: fused on the CPU, in float32,
+float64 and under bfloat16 autocast; reference elsewhere, i.e. cuDNN on CUDA). Both hold the same parameters,
+so a checkpoint does not depend on the kernel; the tests check that they agree in values and gradients.
 """
 
 from __future__ import annotations
@@ -99,7 +99,7 @@ class RNNBackbone(nn.Module):
             nh_mlp: hidden sizes of every MLP (official ``[300, 200]``).
             use_bn: BatchNorm1d in the posterior and prior MLPs (official ``is_bn``, default true).
             kernel: ``reference`` (plain ``nn.GRU`` / ``nn.GRUCell``), ``fused`` (the CPU recurrences of
-                :mod:`wat.models.backbones.rnn_fused`) or ``auto`` (fused on the CPU without autocast).
+                :mod:`wat.models.backbones.rnn_fused`) or ``auto`` (fused on the CPU, reference elsewhere).
 
         Raises:
             ValueError: an unknown ``kernel``.
@@ -134,10 +134,10 @@ class RNNBackbone(nn.Module):
 
     @property
     def fused(self) -> bool:
-        """Whether the fused kernel computes the recurrences now (``kernel``; ``auto``: CPU, no autocast)."""
+        """Whether the fused kernel computes the recurrences now (``kernel``; ``auto``: on the CPU)."""
         if self.kernel != "auto":
             return self.kernel == "fused"
-        return self.d_rnn.weight_hh.device.type == "cpu" and not torch.is_autocast_enabled("cpu")
+        return self.d_rnn.weight_hh.device.type == "cpu"
 
     # ------------------------------------------------------------------ encoders
     def encode_history(self, history: Tensor) -> Tensor:

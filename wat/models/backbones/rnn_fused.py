@@ -425,8 +425,9 @@ class _DecoderRecurrence(torch.autograd.Function):
         d_pre = [ctx.ws.take((chunk, b, a.shape[2]), a, scratch) for a in acts]  # ring of pre-act. gradients
         d_pre_steps = [list(d.unbind(0)) for d in d_pre]
         inputs = [hs[1:], *acts[:-1]]  # (H, B, in_j): what MLP layer j reads at each step
-        d_ws = [torch.zeros_like(w) for w in weights]
-        d_bs = [w.new_zeros(w.shape[0]) for w in weights]
+        acc = torch.float32 if hs.dtype in (torch.bfloat16, torch.float16) else hs.dtype  # chunk sums' dtype
+        d_ws = [torch.zeros_like(w, dtype=acc) for w in weights]
+        d_bs = [w.new_zeros(w.shape[0], dtype=acc) for w in weights]
         w_hh_nrz = _nrz(w_hh, nh)
         dh = torch.zeros_like(hs[0])
         for t in range(horizon - 1, -1, -1):
@@ -446,17 +447,40 @@ class _DecoderRecurrence(torch.autograd.Function):
                 m = min(chunk, horizon - t)
                 for j in range(n_layers):
                     dp = d_pre[j][:m].reshape(m * b, -1)  # (m B, size_j)
-                    d_ws[j] = torch.addmm(d_ws[j], dp.t(), inputs[j][t : t + m].reshape(m * b, -1))
-                    d_bs[j] = d_bs[j] + dp.sum(dim=0)
+                    inp = inputs[j][t : t + m].reshape(m * b, -1)
+                    if acc == dp.dtype:
+                        d_ws[j] = torch.addmm(d_ws[j], dp.t(), inp)
+                    else:  # bfloat16 products, summed over the chunks in float32
+                        d_ws[j] += dp.t() @ inp
+                    d_bs[j] += dp.sum(dim=0, dtype=acc)
         g_h = g[..., : 3 * nh].reshape(horizon * b, three_nh)  # gradient w.r.t. gh, order (n, r, z)
         d_w_hh = _rzn(g_h.t() @ hs[:-1].reshape(horizon * b, nh), nh)
         d_b_hh = _rzn(g_h.sum(dim=0), nh)
         d_w_ya = g_gi[1:].reshape(-1, three_nh).t() @ a_last[:-1].reshape(-1, a_last.shape[2])  # (3nh, A)
         d_gi_const = g_gi[1:].sum(dim=0)  # (B, 3nh)
-        d_mlp = [grad for pair in zip(d_ws, d_bs, strict=True) for grad in pair]
+        d_mlp = [grad.to(w.dtype) for w, pair in zip(weights, zip(d_ws, d_bs, strict=True), strict=True)
+                 for grad in pair]
         d_gi_first = g_gi[0].clone()
         _end_backward(ctx, scratch)
         return (d_gi_first, d_gi_const, dh, d_w_hh, d_b_hh, d_w_ya, d_w_out, d_c, None, None, None, *d_mlp)
+
+
+def _apply_in_compute_dtype(fn: type[torch.autograd.Function], *args: object) -> Tensor:
+    """``fn.apply(*args)`` in the dtype autocast would compute matrix products in, with autocast off inside.
+
+    Under :func:`torch.autocast` (``trainer.precision=bf16``) the float32 tensor arguments (weights and
+    activations) are cast to autocast's dtype, as autocast casts a GEMM's operands, and the recurrence
+    runs entirely in it (its buffers, gate arithmetic and per-step GEMMs, as ``nn.GRUCell`` under autocast
+    computes its gates in the cast dtype).  The casts are differentiable, so the float32 master weights
+    receive float32 gradients.  Outside autocast nothing is cast.
+    """
+    x = next(a for a in args if isinstance(a, Tensor))
+    dev = x.device.type
+    if torch.is_autocast_enabled(dev):
+        low = torch.get_autocast_dtype(dev)
+        args = tuple(a.to(low) if isinstance(a, Tensor) and a.dtype == torch.float32 else a for a in args)
+    with torch.autocast(device_type=dev, enabled=False):
+        return fn.apply(*args)
 
 
 def gru_final_states(gru: nn.GRU, x: Tensor, lengths: Tensor, workspace: Workspace) -> Tensor:
@@ -475,7 +499,8 @@ def gru_final_states(gru: nn.GRU, x: Tensor, lengths: Tensor, workspace: Workspa
         ``(B, nh)`` state after frame ``lengths[b] - 1`` of each row.
     """
     packed = pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
-    h_sorted = _PackedGRU.apply(
+    h_sorted = _apply_in_compute_dtype(
+        _PackedGRU,
         packed.data,  # (P, D)
         gru.weight_ih_l0,
         gru.bias_ih_l0,
@@ -510,7 +535,8 @@ def decode_loop(net: RNNBackbone, h_x: Tensor, h_a: Tensor, z: Tensor, x_last: T
     for lin in mlp_linears(net.d_mlp):
         mlp += [lin.weight, lin.bias]
     h0 = net.drnn_mlp(h_x)  # (B, nh)
-    y = _DecoderRecurrence.apply(
+    y = _apply_in_compute_dtype(
+        _DecoderRecurrence,
         gi_first,
         gi_const,
         h0,
