@@ -1,4 +1,9 @@
-"""Time one WAT training step (forward + loss + backward + Adam) with the RNN backbone on the CPU.
+"""Time one WAT training step (forward + loss + backward + Adam) with the RNN backbone.
+
+``--device cpu|cuda|cuda:N`` and ``--precision fp32|bf16|fp64`` (``trainer.precision``: bf16 = the forward
+under bfloat16 autocast, float32 weights and losses) choose what is timed; the official-style baseline
+always runs in float32 without autocast on the same device, so its ratio is "this precision vs the
+official float32".
 
 Two shapes:
 
@@ -31,8 +36,8 @@ same-conditions ratio.
 
 Usage::
 
-    python benchmarks/train_step.py [--threads 2] [--grab-reps 3] [--small-reps 10] [--with-reference]
-        [--with-reference-kernel] [--tune-malloc] [--out result.json]
+    python benchmarks/train_step.py [--device cpu] [--precision fp32] [--threads 2] [--grab-reps 3]
+        [--small-reps 10] [--with-reference] [--with-reference-kernel] [--tune-malloc] [--out result.json]
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from wat import losses
 from wat.models.backbones import RNNBackbone
 from wat.models.cvae import WAT
+from wat.precision import Precision, precision
 from wat.types import MotionBatch
 
 OFFICIAL_GRAB_F32_MEDIAN_S = 3.391
@@ -98,7 +104,7 @@ def synthetic_batch(shape: dict, generator: torch.Generator, dtype: torch.dtype)
     )
 
 
-def build_model(shape: dict) -> WAT:
+def build_model(shape: dict, kernel: str = "auto") -> WAT:
     backbone = RNNBackbone(
         n_features=shape["n_features"],
         n_action=shape["n_action"],
@@ -106,7 +112,7 @@ def build_model(shape: dict) -> WAT:
         nh_rnn=shape["nh_rnn"],
         nh_mlp=list(shape["nh_mlp"]),
         use_bn=True,
-        kernel="fused",
+        kernel=kernel,
     )
     return WAT(
         backbone=backbone,
@@ -160,7 +166,7 @@ class OfficialStyleStep:
         mu, logvar = bb.e_mu(h), bb.e_logvar(h)
         h = bb.p_mlp(torch.cat([h_x, h_a], dim=1))
         mu_p, logvar_p = bb.p_mu(h), bb.p_logvar(h)
-        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype)
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
         z = mu + eps * torch.exp(0.5 * logvar)
         hd = bb.drnn_mlp(h_x)
         preds, y_p = [], x[-1]
@@ -221,31 +227,42 @@ class LoadMeter:
 
 
 # ---------------------------------------------------------------------------------------------- timing
-def matmul_peak(reps: int) -> dict:
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def matmul_peak(reps: int, dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu") -> dict:
+    """Median GFLOP/s of a 2048^3 ``torch.mm`` into a preallocated output (the step's GEMM dtype)."""
     n = 2048
+    device = torch.device(device)
     g = torch.Generator().manual_seed(0)
-    a = torch.randn(n, n, generator=g)
-    b = torch.randn(n, n, generator=g)
-    c = torch.empty(n, n)
+    a = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
+    b = torch.randn(n, n, generator=g).to(device=device, dtype=dtype)
+    c = torch.empty(n, n, device=device, dtype=dtype)
     torch.mm(a, b, out=c)
     times = []
     for _ in range(reps):
+        _sync(device)
         t = time.perf_counter()
         torch.mm(a, b, out=c)
+        _sync(device)
         times.append(time.perf_counter() - t)
     med = statistics.median(times)
     return {
         "shape": "2048x2048 @ 2048x2048",
-        "dtype": "float32",
+        "dtype": str(dtype).removeprefix("torch."),
+        "device": str(device),
         "median_s": med,
         "gflops": 2 * n**3 / med / 1e9,
     }
 
 
-def count_flops(model: WAT, batch: MotionBatch) -> float:
-    gen = torch.Generator().manual_seed(1)
+def count_flops(model: WAT, batch: MotionBatch, prec: Precision, device: torch.device) -> float:
+    gen = torch.Generator(device=device).manual_seed(1)
     with FlopCounterMode(display=False) as counter:
-        loss, _ = model.loss(batch, gen)
+        with prec.autocast(device):
+            loss, _ = model.loss(batch, gen)
         loss.backward()
     model.zero_grad(set_to_none=True)
     return float(counter.get_total_flops())
@@ -309,20 +326,24 @@ def bench_shape(
     max_foreign: float,
     max_tries: int,
     with_reference: bool,
-    with_reference_kernel: bool = False,
+    with_reference_kernel: bool,
+    device: torch.device,
+    prec: Precision,
 ) -> dict:
     shape = SHAPES[name]
     torch.manual_seed(0)  # weights only; the benchmark's own noise uses explicit generators
-    model = build_model(shape).train()
-    batch = synthetic_batch(shape, torch.Generator().manual_seed(0), torch.float32)
+    model = build_model(shape).train().to(device=device, dtype=prec.dtype)
+    batch = synthetic_batch(shape, torch.Generator().manual_seed(0), prec.dtype).to(device=device)
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
-    gen = torch.Generator().manual_seed(0)
+    gen = torch.Generator(device=device).manual_seed(0)
 
     def step() -> None:
-        loss, _ = model.loss(batch, gen)
+        with prec.autocast(device):
+            loss, _ = model.loss(batch, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        _sync(device)
 
     steps = {"wat": step}
     if with_reference_kernel:  # the same model and weights through the readable kernel (nn.GRU / nn.GRUCell)
@@ -332,26 +353,29 @@ def bench_shape(
             try:
                 step()
             finally:
-                model.backbone.kernel = "fused"
+                model.backbone.kernel = "auto"
 
         steps["reference_kernel"] = reference_kernel_step
     if with_reference:
         official = OfficialStyleStep(model)
 
-        def official_step() -> None:
+        def official_step() -> None:  # float32 (the weights' dtype), no autocast: the official computation
             loss = official.loss(batch, gen)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            _sync(device)
 
         steps["official_style"] = official_step
-    flops = count_flops(model, batch)
+    flops = count_flops(model, batch, prec, device)
     timed = time_steps(steps, reps, meter, quiet_timeout, max_foreign, max_tries)
     res = timed["wat"]
     res.update(
         shape={k: v for k, v in shape.items()},
         params=sum(p.numel() for p in model.parameters()),
-        dtype="float32",
+        precision=prec.name,
+        device=str(device),
+        kernel="fused" if model.backbone.fused else "reference",
         gflop_per_step=flops / 1e9,
         gflops_achieved=flops / 1e9 / res["median_s"],
         rows_per_s=shape["rows"] / res["median_s"],
@@ -375,6 +399,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
+    parser.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "fp64"])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--grab-reps", type=int, default=3)
     parser.add_argument("--small-reps", type=int, default=10)
@@ -419,17 +445,22 @@ def main() -> None:
             "malloc_tuned": args.tune_malloc,
         },
     }
-    result["matmul_peak"] = matmul_peak(5)
+    device, prec = torch.device(args.device), precision(args.precision)
+    gemm_dtype = prec.compute or prec.dtype  # the dtype the step's matrix products run in
+    result["machine"]["device"] = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
+    result["matmul_peak"] = matmul_peak(5, gemm_dtype, device)
+    if gemm_dtype != torch.float32:
+        result["matmul_peak_float32"] = matmul_peak(5, torch.float32, device)
     peak = result["matmul_peak"]["gflops"]
     reps = {"grab": args.grab_reps, "small": args.small_reps}
     for name in args.shapes:
         res = bench_shape(
             name, reps[name], meter, args.quiet_timeout, args.max_foreign, args.max_tries, args.with_reference,
-            args.with_reference_kernel,
+            args.with_reference_kernel, device, prec,
         )
         res["fraction_of_matmul_peak"] = res["gflops_achieved"] / peak
         result[name] = res
-    result["peak_after"] = matmul_peak(5)
+    result["peak_after"] = matmul_peak(5, gemm_dtype, device)
     if "grab" in result:
         med = result["grab"]["median_s"]
         result["vs_official"] = {

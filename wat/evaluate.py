@@ -24,6 +24,11 @@ the GT history); each of the ``k`` chains continues its own sample; the metrics 
 computed per step on that step's segment, its classifier input being its ``t_his``-frame history
 followed by the new segment. Reported as ``step<s>_<metric>``.
 
+Device and precision: sampling runs on the model's device under the run's ``trainer.precision``
+(:mod:`wat.precision`; bf16 = autocast, the samples cast back to float32), and the stop criterion, the
+classifier and Div/Div_w/ADE run on the same device on float32 (fp64: float64) motions; only the
+Fréchet distance of the pooled features is computed on the CPU in float64.
+
 Each metric is reported as the mean over seeds (``<name>``) and the std over seeds (``<name>_std``,
 ``np.std`` ddof 0 like the official CSV). ``evaluate`` also returns the per-(history, label) values
 behind the means (the distributions the report figures plot), and ``showcase`` draws a few samples

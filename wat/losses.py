@@ -21,6 +21,9 @@ Paper vs official code (both are available here, chosen by argument, never silen
   uses the plain L2 norm (``squared=False``) and adds a last-frame term (:func:`last_frame_smoothness`)
   that is not in eq. 6.
 
+Every loss term is computed in float32 or float64 even when the model ran under bfloat16 autocast
+(``trainer.precision=bf16``): :func:`full_precision` leaves autocast and promotes bfloat16/float16 inputs.
+
 Non-squared norms use :func:`_safe_norm`, which returns the exact Euclidean norm and a zero (finite)
 sub-gradient where the vector is exactly zero, instead of the ``0 * inf = NaN`` of a plain ``sqrt``.
 """
