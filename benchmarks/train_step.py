@@ -67,7 +67,8 @@ OFFICIAL_GRAB_F32_MEDIAN_S = 3.391
 """Official ActVAE GRAB 128-row float32 training step median (docs/performance.md, not re-measured)."""
 OFFICIAL_GRAB_F32_GFLOP = 197.2
 """Counted FLOPs of the official GRAB 128-row step (docs/performance.md, "Official training step")."""
-TARGET_GRAB_S = 1.7
+TARGET_VS_OFFICIAL = {("cpu", "fp32"): 4.0, ("cpu", "bf16"): 8.0, ("cuda", "fp32"): 10.0, ("cuda", "bf16"): 10.0}
+"""Speed-up over the official float32 computation (timed in the same run) that each (device, precision) aims at."""
 
 SHAPES: dict[str, dict] = {
     "grab": dict(
@@ -129,8 +130,13 @@ class OfficialStyleStep:
 
     Python loops over ``nn.GRUCell`` under autograd, time-major, as ``models/motion_pred.py`` /
     ``models/rnn.py``: ``x_rnn`` once, ``e_rnn`` over the whole padded future gathered at ``end_index``
-    (``h_y[fn == 1]``), the decoder loop with ``cat([h_x, h_a, z, y])`` per step; same loss terms.  It
-    shares the parameters of ``model`` (an RNN-backbone :class:`WAT`), so both compute the same function.
+    (``h_y[fn == 1]``), each encoder step's state appended as ``h.unsqueeze(0)`` and concatenated, the
+    decoder loop with ``cat([h_x, h_a, z, y])`` per step through a step-mode wrapper that re-places its
+    state on the input's device each call (the official ``RNN`` in ``step`` mode with ``batch_to``); same loss
+    terms.  It shares the parameters of ``model`` (an RNN-backbone :class:`WAT`), so both compute the same
+    function.  Timed in the same process on the same batch and weights as the official code itself, it
+    runs 2-8 % faster than the official step (docs/performance.md, "The official step and its in-repo
+    twin"), so its ratios are close to ratios against the official code.
     """
 
     def __init__(self, model: WAT) -> None:
@@ -151,8 +157,19 @@ class OfficialStyleStep:
         out = []
         for t in range(x.shape[0]):
             h = c(x[t], h)
-            out.append(h)
-        return torch.stack(out)  # (T, B, nh)
+            out.append(h.unsqueeze(0))
+        return torch.cat(out, 0)  # (T, B, nh)
+
+    class _StepRNN:
+        """The official ``RNN`` in ``step`` mode: holds ``hx``, moves it to the input's device every call."""
+
+        def __init__(self, cell: nn.GRUCell, hx: Tensor) -> None:
+            self.cell, self.hx = cell, hx
+
+        def __call__(self, x: Tensor) -> Tensor:
+            self.hx = self.hx.to(x.device)
+            self.hx = self.cell(x, self.hx)
+            return self.hx
 
     def loss(self, batch: MotionBatch, generator: torch.Generator) -> Tensor:
         bb, m = self.bb, self.model
@@ -168,11 +185,10 @@ class OfficialStyleStep:
         mu_p, logvar_p = bb.p_mu(h), bb.p_logvar(h)
         eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
         z = mu + eps * torch.exp(0.5 * logvar)
-        hd = bb.drnn_mlp(h_x)
+        d_rnn = self._StepRNN(bb.d_rnn, bb.drnn_mlp(h_x))
         preds, y_p = [], x[-1]
         for _ in range(y.shape[0]):
-            hd = bb.d_rnn(torch.cat([h_x, h_a, z, y_p], dim=1), hd)
-            y_p = bb.d_out(bb.d_mlp(hd)) + x[-1]
+            y_p = bb.d_out(bb.d_mlp(d_rnn(torch.cat([h_x, h_a, z, y_p], dim=1)))) + x[-1]
             preds.append(y_p)
         pred = torch.stack(preds).transpose(0, 1)  # (B, H, D)
         terms = {
@@ -465,14 +481,18 @@ def main() -> None:
         med = result["grab"]["median_s"]
         result["vs_official"] = {
             "official_median_s": OFFICIAL_GRAB_F32_MEDIAN_S,
-            "official_source": "docs/performance.md, 'Official training step' (GRAB, 128 rows, f32, 2 threads); "
-            "reference figure, not re-measured in this run",
+            "official_source": "docs/performance.md, 'Official training step' (GRAB, 128 rows, f32, 2 threads, torch "
+            "2.15, another sitting): quoted, not re-measured; compare with official_style_same_run instead",
             "official_gflop_per_step": OFFICIAL_GRAB_F32_GFLOP,
             "speedup": OFFICIAL_GRAB_F32_MEDIAN_S / med,
-            "ratio_time_vs_official": med / OFFICIAL_GRAB_F32_MEDIAN_S,
-            "target_s": TARGET_GRAB_S,
-            "meets_target": med <= TARGET_GRAB_S,
         }
+    target = TARGET_VS_OFFICIAL.get((device.type, prec.name))
+    for name in args.shapes:
+        same_run = result[name].get("official_style_same_run")
+        if same_run is not None and target is not None:
+            result[name]["target"] = {"vs": "official_style_same_run (float32)", "min_speedup": target,
+                                      "speedup": same_run["speedup_median"],
+                                      "met": same_run["speedup_median"] >= target}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out is not None:

@@ -418,7 +418,9 @@ def test_rnn_workspace_reuse_is_safe() -> None:
     loss.backward()
     for a, b in zip(first, [p.grad for p in model.parameters() if p.grad is not None], strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
-    # a graph dropped without backward hands its buffers back
+    # a graph hands its buffers back when it is dropped, with or without a backward pass
+    del loss
+    gc.collect()
     n_free = len(pool)
     loss, _ = model.loss(batch, torch.Generator().manual_seed(0))
     assert len(model.backbone._workspace._free) < n_free

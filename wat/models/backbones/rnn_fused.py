@@ -40,10 +40,9 @@ class Workspace:
     Fresh allocations of that size are ``mmap``-ed and unmapped again by the C allocator, so each step
     would pay ~200k page faults; handing the buffers back here instead keeps them mapped.
 
-    Safety: a buffer saved for backward is handed out again only once autograd has freed the graph that
-    saved it (after its backward pass without ``retain_graph``, or when the graph is dropped), or right
-    after a forward under ``no_grad``.  Backward scratch is handed back when its node finishes.  Buffers
-    that leave a Function (outputs, returned gradients) never come from here.  As a last line of defence,
+    Safety: a buffer saved for backward is handed out again only once autograd has dropped the graph that
+    saved it, or right after a forward under ``no_grad``.  Backward scratch is handed back when its node
+    finishes.  Buffers that leave a Function (outputs, returned gradients) never come from here.  As a last line of defence,
     every write goes through views of the pooled tensor, so autograd's saved-tensor version check would
     raise ("modified by an inplace operation") rather than return wrong gradients.
     """
@@ -100,22 +99,14 @@ def _finish_forward(ctx, ws: Workspace, owner: list[Tensor], grad_enabled: bool)
 
 
 def _end_backward(ctx, scratch: list[Tensor]) -> None:
-    """After a Function backward: return its scratch now and the forward's buffers once they are dead.
+    """After a Function backward: return its scratch now; the forward's buffers come back with the graph.
 
-    The forward's buffers are returned at the end of the whole backward pass (an autograd engine
-    callback), and only if autograd has freed the graph's saved tensors, i.e. not when the graph is
-    retained for another backward pass (``retain_graph=True``); then they stay with the graph.
+    The forward's buffers return through the finalizer of :func:`_finish_forward` when autograd drops the
+    graph (after a training step the next ``loss`` replaces the old one), never while a retained graph could
+    still read them.  (Returning them at the end of the backward pass through an autograd-engine callback
+    changed neither the step time, the page faults nor the peak memory of a GRAB step: docs/performance.md.)
     """
     ctx.ws.give(scratch)
-    ws, state = ctx.ws, ctx.ws_state
-
-    def release() -> None:
-        try:
-            ctx.saved_tensors  # noqa: B018 -- raises once autograd has freed them
-        except RuntimeError:
-            _give_once(ws, state)
-
-    torch.autograd.Variable._execution_engine.queue_callback(release)
 
 
 class _GRUSteps:
