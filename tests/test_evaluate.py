@@ -14,10 +14,7 @@ from wat.data.dataset import MotionDataset
 from wat.evaluate import evaluate, evaluate_chains, evaluate_seed, showcase
 from wat.metrics import frechet_distance
 from wat.models.predictor import Predictor
-from wat.precision import PRECISIONS
 from wat.types import MotionBatch
-
-FP64 = PRECISIONS["fp64"]
 
 
 class Scripted(Predictor):
@@ -59,7 +56,7 @@ EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "e
 
 
 def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> None:
-    m, groups = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, FP64, classifier=None)
+    m, groups = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=None)
     # 4 histories x 2 labels groups, K = 3 lengths each; the group means are the metrics
     assert groups["label"].tolist() == [0, 1] * 4 and groups["lengths"].shape == (8, 3)
     assert (groups["lengths"] == 12).all() and groups["div"].mean() == pytest.approx(m["div"])
@@ -83,14 +80,14 @@ def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> N
 
 def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:
     p = Scripted(move=12)
-    evaluate_seed(p, test_split, EV, DS, 0, FP64, classifier=None)
+    evaluate_seed(p, test_split, EV, DS, 0, torch.float64, classifier=None)
     labels = torch.cat([a for _, a in p.calls])
     assert labels.tolist() == [0, 1] * 4  # 4 histories (2 per action) x 2 labels, history-major
 
 
 def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) -> None:
     p = Scripted(move=12)
-    out = evaluate_chains(p, test_split, EV, DS, 0, FP64, classifier=None)
+    out = evaluate_chains(p, test_split, EV, DS, 0, torch.float64, classifier=None)
     assert {f"step{s}_{m}" for s in (1, 2, 3) for m in ("div", "div_w", "pred_len")} <= set(out)
     (h1, _), (h2, _), (h3, _) = p.calls
     assert h1.shape == h2.shape == (2 * 3, 5, 2)  # B*K chains, t_his frames
@@ -106,7 +103,7 @@ def test_chains_continue_each_sample_from_its_stop(test_split: MotionDataset) ->
 
 
 def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
-    out, groups = evaluate(Scripted(move=12), test_split, EV, DS, FP64, classifier=None)
+    out, groups = evaluate(Scripted(move=12), test_split, EV, DS, torch.float64, classifier=None)
     for m in ("div", "ade", "step3_div"):
         vals = [out[f"{m}_seed1"], out[f"{m}_seed2"]]
         assert out[m] == pytest.approx(np.mean(vals)) and out[f"{m}_std"] == pytest.approx(np.std(vals))
@@ -115,8 +112,8 @@ def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
 
 
 def test_showcase_is_one_fixed_history_for_every_label(test_split: MotionDataset) -> None:
-    a = showcase(Scripted(move=12), test_split, EV, DS, FP64)
-    b = showcase(Scripted(move=4), test_split, EV, DS, FP64)
+    a = showcase(Scripted(move=12), test_split, EV, DS, torch.float64)
+    b = showcase(Scripted(move=4), test_split, EV, DS, torch.float64)
     np.testing.assert_array_equal(a["history"], b["history"])  # independent of the method
     assert a["history"].shape == (5, 2) and a["samples"].shape == (2, 2, 30 - 5 + 10, 2)
     assert (a["lengths"] == 12).all() and (b["lengths"] == 4).all()  # stops once the 3-frame window is static

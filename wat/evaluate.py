@@ -24,10 +24,12 @@ the GT history); each of the ``k`` chains continues its own sample; the metrics 
 computed per step on that step's segment, its classifier input being its ``t_his``-frame history
 followed by the new segment. Reported as ``step<s>_<metric>``.
 
-Device and precision: sampling runs on the model's device under the run's ``trainer.precision``
-(:mod:`wat.precision`; bf16 = autocast, the samples cast back to float32), and the stop criterion, the
-classifier and Div/Div_w/ADE run on the same device on float32 (fp64: float64) motions; only the
-Fréchet distance of the pooled features is computed on the CPU in float64.
+Device and precision: everything runs on the model's device (sampling, the stop criterion, the classifier,
+Div/Div_w/ADE); only the Fréchet distance of the pooled features is computed on the CPU in float64. Sampling
+runs in the weights' dtype without autocast even when the model was trained with ``trainer.precision=bf16``:
+bfloat16 rounding noise in the samples raises the frame-to-frame variance that the stop criterion (eq. 8)
+reads, and moved the predicted lengths by +2.7 frames and Div_w by +3 % on the embedded default
+(docs/performance.md, "Precision"), while bf16 training alone changed no metric beyond the spread over seeds.
 
 Each metric is reported as the mean over seeds (``<name>``) and the std over seeds (``<name>_std``,
 ``np.std`` ddof 0 like the official CSV). ``evaluate`` also returns the per-(history, label) values
@@ -61,7 +63,6 @@ from wat.metrics import (
 )
 from wat.models.classifier import classify
 from wat.models.predictor import Predictor
-from wat.precision import Precision
 
 log = logging.getLogger("wat.evaluate")
 
@@ -76,16 +77,14 @@ def _device(model: Predictor) -> torch.device:
 
 
 def _sample(model: Predictor, x: torch.Tensor, labels: torch.Tensor, k: int, horizon: int,
-            gen: torch.Generator, precision: Precision) -> torch.Tensor:
-    """``model.sample`` on the model's device (``gen`` is a generator there) under ``precision``'s autocast.
+            gen: torch.Generator) -> torch.Tensor:
+    """``model.sample`` on the model's device (``gen`` is a generator there), in the model's own dtype.
 
-    The samples stay on that device, in ``precision.dtype`` (float32 under bf16), where the stop criterion, the
-    classifier and the metrics run (the Fréchet distance itself is computed on the CPU in float64).
+    The samples stay on that device, where the stop criterion, the classifier and the metrics run (the
+    Fréchet distance itself is computed on the CPU in float64).
     """
     dev = _device(model)
-    with precision.autocast(dev):
-        y = model.sample(x.to(dev), labels.to(dev), k, horizon, gen)
-    return y.to(precision.dtype)
+    return model.sample(x.to(dev), labels.to(dev), k, horizon, gen)
 
 
 def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any], stop_fn: StopFn | None,
@@ -121,7 +120,7 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
 
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-                  seed: int, precision: Precision, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+                  seed: int, dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
                   ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """All metrics for one evaluation seed (see the module docstring).
 
@@ -133,7 +132,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         ``G = histories x labels`` groups: ``label`` (G,), ``div`` (G,), ``div_w`` (G,), ``lengths``
         (G, K) predicted future lengths; ``ade`` / ``ade_w`` (B,) per history (GT label only).
     """
-    dev, dtype = _device(model), precision.dtype
+    dev = _device(model)
     rng = np.random.default_rng(seed)
     gen = torch.Generator(device=dev).manual_seed(seed)
     stop_gen = torch.Generator().manual_seed(seed + 1)
@@ -153,7 +152,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         b = len(chunk)
         xr = x.repeat_interleave(n_act, dim=0)  # (b*A, t_his, D): every history with every label
         labels = torch.arange(n_act, device=dev).repeat(b)  # (b*A,)
-        y = _sample(model, xr, labels, k, horizon, gen, precision)  # (b*A, K, H, D)
+        y = _sample(model, xr, labels, k, horizon, gen)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
         stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
@@ -219,7 +218,7 @@ def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Ten
 
 
 def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, data_cfg: Mapping[str, Any],
-                stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator, precision: Precision
+                stop_fn: StopFn | None, gen: torch.Generator, stop_gen: torch.Generator
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """One step of a label-sequence recursion for ``N`` chains with histories ``cur`` (N, t_his, D).
 
@@ -231,7 +230,7 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
         the ``t_his`` frames ending at each stop.
     """
     t_his = cur.shape[1]
-    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen, precision)[:, 0]  # (N, H, D)
+    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
     full = torch.cat([cur, y], dim=1)
     stop = _stops(full, lab, data_cfg, stop_fn, stop_gen)
     idx = stop[:, None] - torch.arange(t_his - 1, -1, -1, device=stop.device)[None, :]  # (N, t_his) up to the stop
@@ -240,7 +239,7 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
 
 @torch.no_grad()
 def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-                    seed: int, precision: Precision, classifier: EvalClassifier | None,
+                    seed: int, dtype: torch.dtype, classifier: EvalClassifier | None,
                     stop_fn: StopFn | None = None
                     ) -> dict[str, float]:
     """The Table-4 protocol for one seed: per-step metrics of ``chain_steps``-action recursions (on the model's
@@ -252,7 +251,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
     t_his, n_act, k, steps = test_set.t_his, len(test_set.actions), int(eval_cfg["k"]), int(eval_cfg["chain_steps"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["chain_histories_per_action"]), rng)
-    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(device=dev, dtype=precision.dtype)  # (B, t_his, D)
+    x = torch.from_numpy(np.stack([s[:t_his] for _, s in hist])).to(device=dev, dtype=dtype)  # (B, t_his, D)
     b = len(hist)
     labels = torch.from_numpy(rng.integers(n_act, size=(b, steps))).to(dev)  # (B, S) random label sequences
     cur = x.repeat_interleave(k, dim=0)  # (B*K, t_his, D): chain histories
@@ -260,7 +259,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
     model.eval()
     for s in range(steps):
         lab = labels[:, s].repeat_interleave(k)  # (B*K,)
-        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen, precision)
+        y, full, stop, cur_next = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
         lens = stop_lengths(stop, t_his).view(b, k)
         yk = y.view(b, k, horizon, -1)  # (B, K, H, D)
         res = {"div": float(diversity(yk[:, :, :div_frames]).mean()),
@@ -275,7 +274,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
 
 
 def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-             precision: Precision, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
+             dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
              ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
     """Metrics as mean and std over ``eval_cfg['seeds']``, plus each seed's value (``<name>_seed<s>``).
 
@@ -287,11 +286,10 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     """
     per_seed, groups = {}, []
     for s in eval_cfg["seeds"]:
-        per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), precision, classifier, stop_fn)
+        per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn)
         groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
         if int(eval_cfg["chain_steps"]) > 0:
-            per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), precision, classifier,
-                                               stop_fn))
+            per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
         mean, std = mean_std([v[m] for v in per_seed.values()])
@@ -303,7 +301,7 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
 
 @torch.no_grad()
 def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
-             precision: Precision, stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
+             dtype: torch.dtype, stop_fn: StopFn | None = None) -> dict[str, np.ndarray]:
     """A few samples from one fixed test history, for the qualitative figures (Fig. 1, 4, 5).
 
     The history is drawn with ``eval_cfg['seeds'][0]`` only, so every method evaluated on the same test
@@ -325,10 +323,10 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     horizon = horizon_of(data_cfg)
     hist = draw_histories(test_set, 1, rng)
     ai, seq = hist[int(rng.integers(len(hist)))]
-    x = torch.from_numpy(seq[:t_his]).to(device=dev, dtype=precision.dtype)[None]  # (1, t_his, D)
+    x = torch.from_numpy(seq[:t_his]).to(device=dev, dtype=dtype)[None]  # (1, t_his, D)
     model.eval()
     labels = torch.arange(n_act, device=dev)
-    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen, precision)  # (A, n, H, D)
+    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
     full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
     lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
     out = {"history": x[0].cpu().numpy(), "history_action": np.asarray(ai), "samples": y.cpu().numpy(),
@@ -339,7 +337,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     ys, ls = [], []
     for s in range(steps):
         lab = torch.full((n,), int(chain_labels[s]), device=dev)
-        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen, precision)
+        yc, _, stop, cur = _chain_step(model, cur, lab, horizon, data_cfg, stop_fn, gen, stop_gen)
         ys.append(yc)
         ls.append(stop_lengths(stop, t_his))
     d = x.shape[-1]

@@ -1,16 +1,16 @@
 """Numeric precision of a run (``trainer.precision``): ``fp32``, ``bf16`` or ``fp64``.
 
 * ``fp32`` (default): parameters, batches, activations, losses and metrics in float32.
-* ``bf16``: mixed precision. Parameters (the optimizer's master weights), batches, loss terms and every
-  evaluation metric stay float32; the model's forward (and so its backward) runs under
-  :func:`torch.autocast` with bfloat16, so its matrix products run in bfloat16 with float32
-  accumulation (AMX through oneDNN on recent Xeons, tensor cores on CUDA). The loss functions of
-  :mod:`wat.losses` leave autocast and promote their inputs to float32; evaluation casts the sampled
-  motions to float32 before the stop criterion, the classifier and the metrics see them.
+* ``bf16``: mixed-precision training. Parameters (the optimizer's master weights), batches and loss terms
+  stay float32; the model's training forward (and so its backward) runs under :func:`torch.autocast` with
+  bfloat16, so its matrix products run in bfloat16 with float32 accumulation (AMX through oneDNN on recent
+  Xeons, tensor cores on CUDA). The loss functions of :mod:`wat.losses` leave autocast and promote their
+  inputs to float32. Evaluation samples in float32 without autocast (:mod:`wat.evaluate`: bfloat16 noise
+  in the samples moves the variance stop criterion).
 * ``fp64``: everything in float64 (the official GRAB, NTU and HumanAct12 setting).
 
-The trainer moves the model to :attr:`Precision.dtype` and wraps each forward in
-:meth:`Precision.autocast`; evaluation wraps each sampling call the same way.
+The trainer moves the model to :attr:`Precision.dtype` and wraps each training and validation-loss forward
+in :meth:`Precision.autocast`.
 """
 
 from __future__ import annotations

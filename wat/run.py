@@ -37,7 +37,6 @@ from wat.eval_classifier import EvalClassifier, load_eval_classifier, official_f
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write, file_sha256
 from wat.models.predictor import Predictor
-from wat.precision import Precision
 from wat.readers import read_torch
 from wat.rng import torch_global_seed
 from wat.tracking import (
@@ -313,10 +312,10 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
             on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
             scores = {f"val_{k}": v for k, v in
-                      evaluate(model, data.val, eval_cfg, data_cfg, trainer.precision, on_val, stop_fn)[0].items()}
+                      evaluate(model, data.val, eval_cfg, data_cfg, trainer.dtype, on_val, stop_fn)[0].items()}
         samples = None
         if eval_cfg["test"]:  # a sweep's trials skip it: the study tests only the trials it selects
-            test_scores, samples = evaluate_test_split(model, data, resolved, trainer.precision, classifier, stop_fn,
+            test_scores, samples = evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn,
                                                        rdir / SAMPLES)
             scores.update(test_scores)
         scores = {"params": float(n_params), **scores, **table1_statistics(data.training_split, data.test),
@@ -378,7 +377,7 @@ def method_stop(cfg: DictConfig, data: RunData) -> Any:
     return None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
 
 
-def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], precision: Precision,
+def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], dtype: torch.dtype,
                         classifier: EvalClassifier, stop_fn: Any, samples_path: Path) -> tuple[dict[str, float], Path]:
     """The protocol on the test split, and the figure samples (:data:`SAMPLES`) written to ``samples_path``.
 
@@ -386,8 +385,8 @@ def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, 
         ``(scores, samples_path)``.
     """
     eval_cfg, data_cfg = resolved["eval"], resolved["dataset"]
-    scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, precision, classifier, stop_fn)
-    show = showcase(model, data.test, eval_cfg, data_cfg, precision, stop_fn)
+    scores, groups = evaluate(model, data.test, eval_cfg, data_cfg, dtype, classifier, stop_fn)
+    show = showcase(model, data.test, eval_cfg, data_cfg, dtype, stop_fn)
     return scores, save_samples(samples_path, groups, show, data.test)
 
 
@@ -416,7 +415,7 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                       eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device)
     stop_fn = method_stop(cfg, data)
-    return evaluate_test_split(model, data, resolved, trainer.precision, classifier, stop_fn, samples_path)[0]
+    return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
 
 
 def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtype: torch.dtype,

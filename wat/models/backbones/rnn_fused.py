@@ -42,8 +42,8 @@ class Workspace:
 
     Safety: a buffer saved for backward is handed out again only once autograd has dropped the graph that
     saved it, or right after a forward under ``no_grad``.  Backward scratch is handed back when its node
-    finishes.  Buffers that leave a Function (outputs, returned gradients) never come from here.  As a last line of defence,
-    every write goes through views of the pooled tensor, so autograd's saved-tensor version check would
+    finishes.  Buffers that leave a Function (outputs, returned gradients) never come from here.  As a last
+    line of defence, every write goes through views of the pooled tensor, so autograd's saved-tensor version check would
     raise ("modified by an inplace operation") rather than return wrong gradients.
     """
 
