@@ -2,8 +2,9 @@
 
 ``--device cpu|cuda|cuda:N`` runs the model, the stop criterion, the classifier and the metrics there (DTW:
 the numba recursion on the CPU, the torch wavefront elsewhere; the script checks that both give the same
-Div_w on this batch), ``--precision fp32|bf16`` samples under that ``trainer.precision`` (the metrics stay
-float32).
+Div_w on this batch). ``--precision bf16`` samples under bfloat16 autocast, which the evaluation itself does
+not do (it samples in float32: bf16 noise moves the stop criterion); the option measures what it would
+save (the metrics stay float32).
 
 Shape as the official ``run.sh`` evaluation (``--nk 10 --bs 5``): 5 histories x 4 actions x 10 samples
 = 200 rows, t_his 25, horizon 526, D 165, WAT RNN of the GRAB size (nz 128, GRU 128, MLP [300, 200]),
