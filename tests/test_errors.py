@@ -69,6 +69,7 @@ BEFORE_ANY_WORK = {  # overrides -> what the one line must say
     "method": (["method=nope"], ("method=nope", "act2mot", "dlow_vae", "wat")),
     "dataset": (["dataset=nope"], ("dataset=nope", "synthetic_grab")),
     "key": (["trainer.nope=1"], ("trainer.nope: no such key", "epochs_fix", "+trainer.nope=1")),
+    "renamed": (["trainer.dtype=float64"], ("trainer.dtype: no such key any more; use trainer.precision", "fp64")),
     "mandatory": (["trainer.lr=???"], ("trainer.lr", "mandatory", "trainer.lr=<value>")),
     "test_off": (["eval.test=false"], ("eval.test=false", "eval.validation=true")),
     "device": (["trainer.device=tpu"], ("trainer.device must be auto, cpu, cuda or cuda:N, got 'tpu'",)),

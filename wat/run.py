@@ -582,6 +582,10 @@ def make_trainer(trainer_cfg: Mapping[str, Any]) -> Trainer:
         raise DataError(f"trainer: {exc}; the trainer keys are those of conf/trainer/default.yaml") from exc
 
 
+RENAMED = {"trainer.dtype": "trainer.precision=fp32|bf16|fp64 (float32 = fp32, float64 = fp64)"}
+"""Config keys that were renamed -> what to write instead (named in the error line of the old key)."""
+
+
 def _one_line(text: str) -> str:
     """``text``'s non-empty lines joined by ``; `` (an error message printed as one line)."""
     return "; ".join(ln.strip().rstrip(".") for ln in text.splitlines() if ln.strip())
@@ -601,6 +605,8 @@ def _hydra_error_line(exc: Exception) -> str:
         parent = cause.full_key.rpartition(".")[0] or "the root config"
         keys = ", ".join(str(k) for k in cause.parent_node if k != "hydra")
         what = "no such key" if isinstance(cause, ConfigKeyError | ConfigAttributeError) else _one_line(cause.msg)
+        if cause.full_key in RENAMED:
+            return f"{cause.full_key}: no such key any more; use {RENAMED[cause.full_key]}"
         hint = text.rpartition("; ")[2]  # Hydra's "To append to your config use +key=value"
         return f"{cause.full_key}: {what} ({parent} has: {keys}); {hint[:1].lower()}{hint[1:]}"
     override = getattr(exc, "override", None)  # an override that does not parse
