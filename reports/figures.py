@@ -111,8 +111,9 @@ def _download(uri: str, run: pd.Series, tmp: str) -> dict[str, np.ndarray] | Non
     except Exception as exc:  # a run from before the artifact existed
         log.warning("run %s has no %s (%s); left out of the figures", run["run_id"], SAMPLES, type(exc).__name__)
         return None
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+    from wat.readers import read_npz
+
+    return read_npz(path)
 
 
 def _pick(runs: pd.DataFrame, sel: Mapping[str, str]) -> pd.Series | None:

@@ -76,17 +76,6 @@ def _device(model: Predictor) -> torch.device:
     return p.device if p is not None else torch.device("cpu")
 
 
-def _sample(model: Predictor, x: torch.Tensor, labels: torch.Tensor, k: int, horizon: int,
-            gen: torch.Generator) -> torch.Tensor:
-    """``model.sample`` on the model's device (``gen`` is a generator there), in the model's own dtype.
-
-    The samples stay on that device, where the stop criterion, the classifier and the metrics run (the
-    Fréchet distance itself is computed on the CPU in float64).
-    """
-    dev = _device(model)
-    return model.sample(x.to(dev), labels.to(dev), k, horizon, gen)
-
-
 def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any], stop_fn: StopFn | None,
            gen: torch.Generator) -> torch.Tensor:
     """Stop frames on the full timeline: the method's strategy if it has one, else eq. 8."""
@@ -152,7 +141,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         b = len(chunk)
         xr = x.repeat_interleave(n_act, dim=0)  # (b*A, t_his, D): every history with every label
         labels = torch.arange(n_act, device=dev).repeat(b)  # (b*A,)
-        y = _sample(model, xr, labels, k, horizon, gen)  # (b*A, K, H, D)
+        y = model.sample(xr, labels, k, horizon, gen)  # (b*A, K, H, D)
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
         stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
@@ -230,7 +219,7 @@ def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon:
         the ``t_his`` frames ending at each stop.
     """
     t_his = cur.shape[1]
-    y = _sample(model, cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
+    y = model.sample(cur, lab, model.fixed_k or 1, horizon, gen)[:, 0]  # (N, H, D)
     full = torch.cat([cur, y], dim=1)
     stop = _stops(full, lab, data_cfg, stop_fn, stop_gen)
     idx = stop[:, None] - torch.arange(t_his - 1, -1, -1, device=stop.device)[None, :]  # (N, t_his) up to the stop
@@ -326,7 +315,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     x = torch.from_numpy(seq[:t_his]).to(device=dev, dtype=dtype)[None]  # (1, t_his, D)
     model.eval()
     labels = torch.arange(n_act, device=dev)
-    y = _sample(model, x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
+    y = model.sample(x.expand(n_act, -1, -1), labels, n, horizon, gen)  # (A, n, H, D)
     full = torch.cat([x[:, None].expand(n_act, n, -1, -1), y], dim=2).flatten(0, 1)
     lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
     out = {"history": x[0].cpu().numpy(), "history_action": np.asarray(ai), "samples": y.cpu().numpy(),

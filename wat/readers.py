@@ -21,6 +21,7 @@ nothing a user downloads can run code here.
 
 from __future__ import annotations
 
+import functools
 import io
 import pickle
 import re
@@ -113,8 +114,10 @@ def read_official_pickle(path: str | Path) -> Any:
         raise DataError(f"{path}: not a readable checkpoint ({_first_line(exc)})") from None
 
 
+@functools.cache
 def _numpy_globals() -> dict[tuple[str, str], Any]:
-    """What an object array of dicts, lists, arrays and scalars needs, under numpy 1's and numpy 2's module paths."""
+    """What an object array of dicts, lists, arrays and scalars needs, under numpy 1's and numpy 2's module paths
+    (built once per process)."""
     import codecs
     import importlib
 

@@ -37,7 +37,6 @@ from wat.eval_classifier import EvalClassifier, load_eval_classifier, official_f
 from wat.evaluate import evaluate, showcase
 from wat.files import atomic_write, file_sha256
 from wat.models.predictor import Predictor
-from wat.readers import read_torch
 from wat.rng import torch_global_seed
 from wat.tracking import (
     PARENT_ENV,
@@ -435,9 +434,7 @@ def load_weights(model: Predictor, path: Path, resolved: Mapping[str, Any], dtyp
     if not zipfile.is_zipfile(path):  # not a torch.save file: the official pickle format
         load_official_wat(path, model)
         return
-    ck = read_torch(path)  # weights_only: a downloaded file cannot run code
-    if not isinstance(ck, dict) or not {"model", "meta"} <= ck.keys():
-        raise DataError(f"checkpoint={path}: a torch file but not a run's last.pt (no 'model' and 'meta' entries)")
+    ck = load_checkpoint(path, fix="pass a run's last.pt or an official vae_NNNN.p as +checkpoint")  # weights_only
     trained = ck["meta"].get("config") or {}
     for group in ("dataset", "method", "backbone"):
         was, now = (trained.get(group) or {}).get("name"), resolved[group]["name"]

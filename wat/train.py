@@ -65,10 +65,12 @@ def adam_with_schedule(params: Iterable[torch.nn.Parameter], *, lr: float, epoch
     return opt, torch.optim.lr_scheduler.LambdaLR(opt, lambda e: lr_factor(e, epochs, epochs_fix))
 
 
-def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
+def load_checkpoint(path: Path, *, mmap: bool = False, fix: str = "delete it to train this run from scratch"
+                    ) -> dict[str, Any]:
     """A checkpoint this trainer wrote (tensors, numbers, strings, lists and dicts only: ``weights_only``).
 
-    ``mmap`` maps the file instead of reading its tensors (for reading its ``meta`` only).
+    ``mmap`` maps the file instead of reading its tensors (for reading its ``meta`` only); ``fix`` ends the
+    error line (the default suits a run directory's own ``last.pt``).
 
     Raises:
         DataError: the file is not a readable checkpoint (truncated, corrupt, or not ours), one line naming it.
@@ -76,10 +78,9 @@ def load_checkpoint(path: Path, *, mmap: bool = False) -> dict[str, Any]:
     try:
         ck = read_torch(path, mmap=mmap)  # weights_only: nothing in the file can run code
     except DataError as exc:
-        raise DataError(f"{exc}; delete it to train this run from scratch") from None
+        raise DataError(f"{exc}; {fix}") from None
     if not isinstance(ck, dict) or not {"model", "meta"} <= ck.keys():
-        raise DataError(f"{path}: not a checkpoint of wat.train (no 'model' and 'meta' entries); delete it "
-                        "to train this run from scratch")
+        raise DataError(f"{path}: not a checkpoint of wat.train (no 'model' and 'meta' entries); {fix}")
     return ck
 
 

@@ -449,8 +449,7 @@ class _DecoderRecurrence(torch.autograd.Function):
         d_b_hh = _rzn(g_h.sum(dim=0), nh)
         d_w_ya = g_gi[1:].reshape(-1, three_nh).t() @ a_last[:-1].reshape(-1, a_last.shape[2])  # (3nh, A)
         d_gi_const = g_gi[1:].sum(dim=0)  # (B, 3nh)
-        d_mlp = [grad.to(w.dtype) for w, pair in zip(weights, zip(d_ws, d_bs, strict=True), strict=True)
-                 for grad in pair]
+        d_mlp = [g.to(w.dtype) for w, dw, db in zip(weights, d_ws, d_bs, strict=True) for g in (dw, db)]
         d_gi_first = g_gi[0].clone()
         _end_backward(ctx, scratch)
         return (d_gi_first, d_gi_const, dh, d_w_hh, d_b_hh, d_w_ya, d_w_out, d_c, None, None, None, *d_mlp)
