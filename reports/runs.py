@@ -3,8 +3,9 @@
 ``load_runs`` returns ``mlflow.search_runs``' DataFrame (columns ``run_id``, ``status``,
 ``start_time``, ``artifact_uri``, ``tags.<k>``, ``params.<k>``, ``metrics.<k>``) restricted to
 finished training runs: multirun/study parent runs (no ``dataset`` tag), evaluate-only runs of a
-given checkpoint (tag ``checkpoint``) and, unless asked for, sweep trials (tag ``study``: their loss
-weights vary) are left out. ``one_per_seed`` keeps the
+given checkpoint (tag ``checkpoint``), a multirun's pointers to runs that had already finished (tag
+``cached``: the run they point at is listed itself) and, unless asked for, sweep trials (tag ``study``:
+their loss weights vary) are left out. ``one_per_seed`` keeps the
 newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped.
 """
 
@@ -69,6 +70,8 @@ def load_runs(uri: str, experiment: str, include_sweeps: bool = False) -> pd.Dat
         keep &= df["tags.study"].isna()
     if "tags.checkpoint" in df:  # evaluate-only runs of a given checkpoint (+checkpoint=...): not a training run
         keep &= df["tags.checkpoint"].isna()
+    if "tags.cached" in df:  # a multirun's pointer to a run that had already finished (that run is listed itself)
+        keep &= df["tags.cached"].astype("str") != "true"
     return df[keep].reset_index(drop=True)
 
 

@@ -27,7 +27,7 @@ from omegaconf import OmegaConf
 
 from sweeps.compose import TRIAL_ONLY, check_cli, compose, enqueued_params, one_line, param_paths
 from sweeps.spec import Spec, SweepError, load_spec
-from wat.config import CONF_DIR
+from wat.config import overlay_dir
 
 log = logging.getLogger("sweeps")
 
@@ -42,6 +42,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--workers", type=int, help="worker processes on this machine")
     p.add_argument("--storage", help="journal file path or database URL (sqlite:///..., postgresql+psycopg2://...)")
     p.add_argument("--seed", type=int, help="sampler seed")
+    p.add_argument("--heartbeat-interval", type=int, help="seconds between a running trial's heartbeats (database)")
+    p.add_argument("--grace-period", type=int, help="seconds without a heartbeat after which a trial is retried")
     p.add_argument("--study-name", help="study name (default: the spec's file name)")
     p.add_argument("--fail-running", action="store_true",
                    help="mark every RUNNING trial failed (and retry it): no worker of this study is alive anywhere")
@@ -61,13 +63,14 @@ def warm_up(resolved: dict[str, Any], output_dir: str) -> None:
     from wat.errors import DataError
     from wat.eval_classifier import load_eval_classifier
     from wat.run import load_data
-    from wat.tracking import NullTracker
+    from wat.tracking import NullTracker, file_share
 
     data_cfg = resolved["dataset"]
-    try:
+    try:  # the very classifier the trials load: trained on the whole training split (its fingerprint)
         data = load_data(data_cfg, str(Path(resolved["paths"]["data_dir"]).expanduser().resolve()))
-        load_eval_classifier(data_cfg, data.train, data.test, output_dir, resolved["eval"]["fid_mode"] == "standard",
-                             NullTracker())
+        load_eval_classifier(data_cfg, data.training_split, data.test, output_dir,
+                             resolved["eval"]["fid_mode"] == "standard", NullTracker(), "cpu",
+                             file_share(resolved["tracking"], output_dir))
     except DataError as exc:
         raise SweepError(str(exc)) from None
 
@@ -120,7 +123,7 @@ def sweep(opts: argparse.Namespace) -> int:
 
     from sweeps import study as st
     from sweeps.export import plots, ranked_best, summary_md, write_overlays
-    from sweeps.mlflow_runs import close_parent, open_parent, record_trial
+    from sweeps.mlflow_runs import close_parent, open_parent
     from wat.config import config_hash
     from wat.errors import DataError
     from wat.run import check_eval
@@ -129,6 +132,14 @@ def sweep(opts: argparse.Namespace) -> int:
     spec: Spec = load_spec(opts.study)
     if opts.seed is not None:
         spec = replace(spec, sampler={**spec.sampler, "seed": opts.seed})
+    if opts.heartbeat_interval is not None or opts.grace_period is not None:
+        from sweeps.spec import parse_heartbeat
+
+        hb = spec.heartbeat
+        spec = replace(spec, heartbeat=parse_heartbeat(
+            {"interval": hb.interval if opts.heartbeat_interval is None else opts.heartbeat_interval,
+             "grace": hb.grace if opts.grace_period is None else opts.grace_period, "max_retry": hb.max_retry},
+            "--heartbeat-interval/--grace-period"))
     name = opts.study_name or spec.name
     if not re.fullmatch(r"[A-Za-z0-9_\-]+", name):
         raise SweepError(f"study name {name!r}: use letters, digits, '_' and '-' only")
@@ -153,8 +164,7 @@ def sweep(opts: argparse.Namespace) -> int:
     study_dir = Path(out_root) / "sweeps" / name
     study_dir.mkdir(parents=True, exist_ok=True)
     storage_url = opts.storage or spec.storage or str(study_dir / "journal.log")
-    storage = st.open_storage(storage_url)
-    study, created = st.create_or_load(storage, name, spec, config_hash(resolved), base)
+    study, created = st.create_or_load(st.open_storage(storage_url), name, spec, config_hash(resolved), base)
     shown_url = st.display_url(storage_url)
     log.info("study %s %s: %s, storage %s, budget %d trials, %d worker(s)", name,
              "created" if created else "resumed", spec.source, shown_url, n_trials, workers)
@@ -170,25 +180,20 @@ def sweep(opts: argparse.Namespace) -> int:
                                      "directions": ",".join(spec.directions),
                                      **{f"space.{p.name}": f"{p.path} {p.distribution}" for p in spec.space}})
         log.info("MLflow parent run %s in %s", parent, uri)
-
-    def failed_in_mlflow(t: Any, reason: str) -> str | None:
-        if client is None:
-            return None
-        return record_trial(client, exp_id, parent, study=name, number=t.number, state="FAIL", params=t.params,
-                            metrics={}, tags={"interrupted": reason},
-                            created_tags={"note": "its worker died before a training run was opened"})
+    ctx = st.Context(spec=spec, study=name, storage=storage_url, cli=cli, n_trials=n_trials, workers=workers,
+                     mlflow_uri=uri, experiment_id=exp_id, parent_run_id=parent, heartbeat=spec.heartbeat)
+    study, storage, on_dead = st.open_study(ctx, client)
 
     status, ok, tested = "FINISHED", True, {}
     try:
-        st.fail_stale(study, storage, fail_running=opts.fail_running, on_fail=failed_in_mlflow)
-        counts = st.top_up(study, n_trials, enqueue)
+        st.reap(study, storage, fail_running=opts.fail_running, on_dead=on_dead)
+        counts = st.top_up(study, n_trials, enqueue, spec.heartbeat.max_retry)
         log.info("budget: %d counted trials, %d waiting (added: %d retries, %d enqueued, %d sampled)",
                  counts["counted"], counts["waiting"], counts["retries"], counts["enqueued"], counts["blank"])
-        if counts["waiting"]:
+        running = len(study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
+        if counts["waiting"] or running:  # running elsewhere: watched, so that a dead one is retried
             warm_up(resolved, out_root)
-            ctx = st.Context(spec=spec, study=name, storage=storage_url, cli=cli, n_trials=n_trials,
-                             workers=min(workers, counts["waiting"]), mlflow_uri=uri, experiment_id=exp_id,
-                             parent_run_id=parent)
+            ctx = replace(ctx, workers=max(1, min(workers, counts["waiting"])))
             t0 = time.perf_counter()
             ok = run_workers(ctx, ctx.workers)
             log.info("workers done in %.1f s", time.perf_counter() - t0)
@@ -205,7 +210,8 @@ def sweep(opts: argparse.Namespace) -> int:
         raise
     finally:
         study = optuna.load_study(study_name=name, storage=storage)
-        overlays = write_overlays(study, spec, name, study_dir, CONF_DIR, lambda ov: compose(ov)[1].keys())
+        overlays = write_overlays(study, spec, name, study_dir, overlay_dir(out_root),
+                                  lambda ov: compose(ov)[1].keys())
         plot_files = plots(study, spec, study_dir)
         study.trials_dataframe().to_csv(study_dir / "trials.csv", index=False)
         summary = study_dir / "summary.md"

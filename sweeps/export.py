@@ -28,6 +28,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from sweeps.spec import Spec, SweepError
 from wat.config import NON_SEMANTIC
+from wat.files import atomic_write
 
 log = logging.getLogger("sweeps")
 
@@ -95,14 +96,15 @@ def _describe(t: FrozenTrial, spec: Spec) -> str:
     return f"trial {t.number}: {vals}"
 
 
-def write_overlays(study: optuna.Study, spec: Spec, name: str, out_dir: Path, conf_dir: Path,
+def write_overlays(study: optuna.Study, spec: Spec, name: str, out_dir: Path, sweep_dir: Path,
                    groups_of: Callable[[Sequence[str]], Collection[str]]) -> dict[str, Path]:
-    """Write the best (or compromise) and Pareto overlays; returns ``{overlay name: conf path}``.
+    """Write the best (or compromise) and Pareto overlays; returns ``{overlay name: overlay path}``.
 
+    The overlays go to ``sweep_dir`` (``wat.config.overlay_dir``: under the output folder, where
+    ``+sweep=<name>`` finds them; never the source tree), a copy of each into the study folder ``out_dir``.
     ``groups_of(overrides)`` gives the config groups of a trial's composition.
     """
     best = ranked_best(study, spec)
-    sweep_dir = conf_dir / "sweep"
     sweep_dir.mkdir(parents=True, exist_ok=True)
     for old in [*sweep_dir.glob(f"{name}_pareto_*.yaml"), *out_dir.glob("pareto_*.yaml")]:
         old.unlink()
@@ -118,9 +120,9 @@ def write_overlays(study: optuna.Study, spec: Spec, name: str, out_dir: Path, co
         text = overlay_text(overlay(overrides, groups_of(overrides)), [
             f"{what} of study {name} ({spec.source}), {_describe(t, spec)}",
             "params: " + ", ".join(f"{k} = {v!r}" for k, v in t.params.items()),
-            f"use: python -m wat.run +sweep={overlay_name}"])
-        (out_dir / copy_name).write_text(text)
-        (sweep_dir / f"{overlay_name}.yaml").write_text(text)
+            f"use: python -m wat.run +sweep={overlay_name} (with the same paths.output_dir)"])
+        atomic_write(out_dir / copy_name, lambda f, text=text: f.write_text(text))
+        atomic_write(sweep_dir / f"{overlay_name}.yaml", lambda f, text=text: f.write_text(text))
         out[overlay_name] = sweep_dir / f"{overlay_name}.yaml"
     return out
 

@@ -27,6 +27,9 @@ enqueue: [baseline]         # trial 0 = the config's own weights (the paper's), 
 n_trials: 16
 workers: 1
 storage: null               # null: the journal file <paths.output_dir>/sweeps/<study>/journal.log
+# a database storage: every running trial records Optuna's heartbeat every `interval` s; one silent for
+# `grace` s (its worker died, on any machine) is failed and retried in its slot, at most `max_retry` times
+heartbeat: {interval: 10, grace: 60, max_retry: 3}
 sampler:
   seed: 0
   qmc_trials: 8             # trials 0..7: points of one scrambled Sobol sequence; TPE from trial 8

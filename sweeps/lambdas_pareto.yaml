@@ -26,6 +26,9 @@ enqueue: [baseline]
 n_trials: 16
 workers: 1
 storage: null
+# a database storage: every running trial records Optuna's heartbeat every `interval` s; one silent for
+# `grace` s (its worker died, on any machine) is failed and retried in its slot, at most `max_retry` times
+heartbeat: {interval: 10, grace: 60, max_retry: 3}
 sampler:
   seed: 0
   qmc_trials: 8

@@ -27,12 +27,16 @@ def find_runs(client: Any, exp_id: str, tags: Mapping[str, str]) -> list[Any]:
     """Runs of experiment ``exp_id`` carrying all of ``tags`` (oldest first)."""
     flt = " and ".join(f"tags.`{k}` = {_quote(v)}" for k, v in tags.items())
     runs = client.search_runs([exp_id], filter_string=flt, max_results=50000)
-    return sorted(runs, key=lambda r: r.info.start_time)
+    return sorted(runs, key=lambda r: (r.info.start_time, r.info.run_id))
 
 
 def open_parent(client: Any, exp_id: str, *, study: str, storage: str, spec_text: str,
                 params: Mapping[str, str]) -> str:
-    """The study's parent run (created once, set RUNNING again on resume); returns its id."""
+    """The study's parent run (created once, set RUNNING again on resume); returns its id.
+
+    Coordinators that start together may each create one: all of them then keep the oldest (by start
+    time, then id) and each deletes its own extra, so every child nests under the same parent.
+    """
     tags = {"kind": "study", "study": study, "sweep_storage": storage}
     found = find_runs(client, exp_id, tags)
     if found:
@@ -45,7 +49,11 @@ def open_parent(client: Any, exp_id: str, *, study: str, storage: str, spec_text
 
     client.log_batch(run_id, params=[Param(k[:250], str(v)[:6000]) for k, v in params.items()])
     client.log_text(run_id, spec_text, "spec.yaml")
-    return run_id
+    oldest = find_runs(client, exp_id, tags)[0].info.run_id
+    if oldest != run_id:
+        client.delete_run(run_id)
+        client.update_run(oldest, status="RUNNING")
+    return oldest
 
 
 def close_parent(client: Any, run_id: str, *, metrics: Mapping[str, float], tags: Mapping[str, str],

@@ -38,7 +38,8 @@ QMC_TYPES = ("sobol", "halton")
 BASELINE = "baseline"  # an ``enqueue`` entry: the values the composed base config already has
 
 _FIELDS = ("description", "overrides", "space", "objectives", "intermediate", "enqueue", "n_trials", "workers",
-           "storage", "sampler", "pruner")
+           "storage", "heartbeat", "sampler", "pruner")
+_HEARTBEAT_FIELDS = ("interval", "grace", "max_retry")
 _PARAM_FIELDS = {"float": {"path", "type", "low", "high", "log", "step"},
                  "int": {"path", "type", "low", "high", "log", "step"},
                  "categorical": {"path", "type", "choices"}}
@@ -74,6 +75,21 @@ class Objective:
 
 
 @dataclass(frozen=True)
+class Heartbeat:
+    """The spec's ``heartbeat``: Optuna's heartbeat of a database storage, in seconds (Optuna takes whole seconds).
+
+    Attributes:
+        interval: how often a running trial's worker records it (and every worker looks for dead ones).
+        grace: a RUNNING trial whose heartbeat is older than this is failed and retried.
+        max_retry: retries of one slot after which a dead trial counts as failed.
+    """
+
+    interval: int
+    grace: int
+    max_retry: int
+
+
+@dataclass(frozen=True)
 class Spec:
     """A validated study spec (see ``docs/sweeps.md`` for every field)."""
 
@@ -88,6 +104,7 @@ class Spec:
     n_trials: int
     workers: int
     storage: str | None
+    heartbeat: Heartbeat
     sampler: Mapping[str, Any]
     pruner: Mapping[str, Any]
 
@@ -246,6 +263,18 @@ def _enqueue(raw: Any, space: tuple[Param, ...], where: str) -> tuple[Mapping[st
     return tuple(raw)
 
 
+def parse_heartbeat(raw: Any, where: str) -> Heartbeat:
+    """``{interval, grace, max_retry}`` (whole seconds >= 1, grace > interval; max_retry >= 0)."""
+    raw = _mapping(raw, where)
+    _check_keys(raw, _HEARTBEAT_FIELDS, where)
+    for key in _HEARTBEAT_FIELDS:
+        if _number(raw, key, where, int) < (0 if key == "max_retry" else 1):
+            raise SweepError(f"{where}.{key} must be >= {0 if key == 'max_retry' else 1}")
+    if raw["grace"] <= raw["interval"]:
+        raise SweepError(f"{where}.grace ({raw['grace']}) must be longer than its interval ({raw['interval']})")
+    return Heartbeat(int(raw["interval"]), int(raw["grace"]), int(raw["max_retry"]))
+
+
 def parse_spec(raw: Any, name: str, source: str) -> Spec:
     """Validate a loaded YAML mapping into a :class:`Spec` (``SweepError`` names the first bad field)."""
     where = source
@@ -267,7 +296,9 @@ def parse_spec(raw: Any, name: str, source: str) -> Spec:
             raise SweepError(f"{where}: {key} must be >= 1")
     if raw["storage"] is not None and not isinstance(raw["storage"], str):
         raise SweepError(f"{where}: storage must be null or a URL / journal file path, got {raw['storage']!r}")
-    return Spec(name=name, source=source, description=str(raw["description"]), overrides=tuple(overrides),
+    heartbeat = parse_heartbeat(raw["heartbeat"], f"{where}: heartbeat")
+    return Spec(heartbeat=heartbeat, name=name, source=source, description=str(raw["description"]),
+                overrides=tuple(overrides),
                 space=space, objectives=objectives, intermediate=intermediate,
                 enqueue=_enqueue(raw["enqueue"], space, f"{where}: enqueue"), n_trials=int(raw["n_trials"]),
                 workers=int(raw["workers"]), storage=raw["storage"], sampler=_sampler(raw["sampler"],

@@ -27,7 +27,7 @@ from sweeps.mlflow_runs import STATUS
 from sweeps.optuna_sampler import from_unit, make_optuna_sampler
 from sweeps.spec import SPEC_DIR, SweepError, load_spec, parse_spec
 from sweeps.study import open_storage
-from wat.config import config_hash, register_resolvers
+from wat.config import config_hash, overlay_dir, register_resolvers
 
 register_resolvers()
 REPO = Path(__file__).resolve().parents[1]
@@ -145,7 +145,7 @@ def data_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def study_env(tmp_path: Path, mlflow_template: Path, data_dir: Path, monkeypatch: pytest.MonkeyPatch) -> dict:
-    """A unique study name, an output folder holding a fresh MLflow store; overlays removed afterwards."""
+    """A unique study name, an output folder holding a fresh MLflow store; nothing written into ``conf/``."""
     name = f"t{uuid.uuid4().hex[:8]}"
     out = tmp_path / "out"
     out.mkdir()
@@ -154,8 +154,7 @@ def study_env(tmp_path: Path, mlflow_template: Path, data_dir: Path, monkeypatch
     monkeypatch.chdir(tmp_path)  # MLflow puts artifacts of a new experiment under ./mlruns
     yield {"name": name, "out": out, "tmp": tmp_path,
            "paths": [f"paths.output_dir={out}", f"paths.data_dir={data_dir}"]}
-    for f in (Path(CONF_DIR) / "sweep").glob(f"{name}*.yaml"):
-        f.unlink()
+    assert not list((Path(CONF_DIR) / "sweep").glob(f"{name}*.yaml"))  # overlays go under the output folder
 
 
 def write_spec(tmp: Path, raw: dict) -> str:
@@ -196,7 +195,8 @@ def check_accounting(env: dict, study: optuna.Study) -> object:
         assert row["status"] == TRIAL_STATUS[t.state.name] and row["tags.optuna_state"] == t.state.name
         assert row["tags.study"] == env["name"]
         assert float(row["params.sweep.lambda_rec"]) == pytest.approx(t.params["lambda_rec"])
-        assert t.user_attrs["mlflow_run_id"] == row["run_id"]
+        if "error" in t.user_attrs or t.state != TrialState.FAIL:  # a dead worker's trial is failed by another
+            assert t.user_attrs["mlflow_run_id"] == row["run_id"]
     return children
 
 
@@ -244,13 +244,14 @@ def test_two_workers_account_every_trial_once(study_env: dict) -> None:
     assert children[children["tags.trial"] == "1"].iloc[0]["tags.pruned"].startswith("pruned at epoch 1")
     # the overlay composes the best trial's config again (same hash), from the compose API and the CLI
     best = study.best_trial
-    overlay_file = Path(CONF_DIR) / "sweep" / f"{env['name']}.yaml"
+    overlay_file = overlay_dir(env["out"]) / f"{env['name']}.yaml"
     assert overlay_file.read_text().startswith("# @package _global_")
     want = config_hash(OmegaConf.to_container(compose_cfg(best.user_attrs["overrides"]), resolve=True))
     got = compose_cfg([f"+sweep={env['name']}", *env["paths"]])
     assert config_hash(OmegaConf.to_container(got, resolve=True)) == want
-    job = subprocess.run([sys.executable, "-m", "wat.run", f"+sweep={env['name']}", "--cfg", "job"], cwd=REPO,
-                         capture_output=True, text=True, timeout=120)
+    # the CLI finds it under paths.output_dir= (or WAT_OUTPUT_DIR), from any directory
+    job = subprocess.run([sys.executable, "-m", "wat.run", f"+sweep={env['name']}", f"paths.output_dir={env['out']}",
+                          "--cfg", "job"], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert job.returncode == 0, job.stderr[-3000:]
     shown = yaml.safe_load(job.stdout)
     assert shown["dataset"]["weights"]["rnn"]["rec"] == best.params["lambda_rec"]
@@ -311,9 +312,9 @@ def test_pareto_study_exports_every_pareto_trial(study_env: dict) -> None:
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 3
     assert all(not t.intermediate_values for t in study.trials)  # multi-objective: nothing reported
     check_accounting(env, study)
-    pareto = sorted((Path(CONF_DIR) / "sweep").glob(f"{env['name']}_pareto_*.yaml"))
+    pareto = sorted(overlay_dir(env["out"]).glob(f"{env['name']}_pareto_*.yaml"))
     assert len(pareto) == len(study.best_trials) >= 1
-    assert (Path(CONF_DIR) / "sweep" / f"{env['name']}.yaml").is_file()
+    assert (overlay_dir(env["out"]) / f"{env['name']}.yaml").is_file()
     folder = env["out"] / "sweeps" / env["name"]
     assert (folder / "pareto.png").is_file() and (folder / "history_val_acc.png").is_file()
     check_tested(env, study, [t.number for t in study.best_trials], check_accounting(env, study))

@@ -35,16 +35,44 @@ def register_resolvers() -> None:
                                         lambda uri, output_dir: tracking_uri({"uri": uri}, str(output_dir)))
 
 
+OVERLAY_GROUP = "sweep"
+"""The config group of the best-trial overlays that ``python -m sweeps`` writes (``+sweep=<study>``)."""
+
+
+def overlay_dir(output_dir: str | Path) -> Path:
+    """Where a study writes its overlays: ``<output_dir>/sweeps/overlays/sweep/<name>.yaml``, never the source tree."""
+    return Path(output_dir).expanduser().resolve() / "sweeps" / "overlays" / OVERLAY_GROUP
+
+
+def with_overlays(overrides: Sequence[str]) -> list[str]:
+    """``overrides`` plus the Hydra search path of the sweep overlays, when they select one (``+sweep=<study>``).
+
+    The overlays live under the output folder (:func:`overlay_dir`): the one of ``paths.output_dir=``
+    among ``overrides``, else ``WAT_OUTPUT_DIR``, else ``outputs`` (``conf/paths/default.yaml``'s
+    default), relative to the current directory. An explicit ``hydra.searchpath=`` is left alone.
+    """
+    import os
+
+    out = list(overrides)
+    keys = [o.split("=", 1)[0].lstrip("+~") for o in out if "=" in o]
+    if OVERLAY_GROUP not in keys or "hydra.searchpath" in keys:
+        return out
+    given = [o.split("=", 1)[1] for o in out if o.split("=", 1)[0].lstrip("+") == "paths.output_dir"]
+    root = overlay_dir(given[-1] if given else os.environ.get("WAT_OUTPUT_DIR", "outputs")).parent
+    return [f"hydra.searchpath=[file://{root}]", *out]  # first: a CLI's options (--cfg job) may follow the overrides
+
+
 def compose_config(overrides: Sequence[str], return_hydra_config: bool = False) -> DictConfig:
     """The root config composed with ``overrides`` through Hydra's compose API (no run directory).
 
     ``return_hydra_config`` keeps the ``hydra`` node (e.g. ``hydra.runtime.choices``, the group options).
+    A sweep overlay (``+sweep=<study>``) is found under the output folder (:func:`with_overlays`).
     """
     from hydra import compose, initialize_config_dir
 
     register_resolvers()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONF_DIR)):
-        return compose("config", overrides=list(overrides), return_hydra_config=return_hydra_config)
+        return compose("config", overrides=with_overlays(overrides), return_hydra_config=return_hydra_config)
 
 
 def config_hash(resolved: Mapping[str, Any]) -> str:

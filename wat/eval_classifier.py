@@ -204,7 +204,8 @@ def _load_official(files: Mapping[str, Path], centered: bool) -> EvalClassifier:
 
 
 def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                         centered: bool, tracker: Any, device: torch.device | str = "cpu") -> EvalClassifier:
+                         centered: bool, tracker: Any, device: torch.device | str = "cpu",
+                         share: Any = None) -> EvalClassifier:
     """The classifier and GT statistics for this dataset (see the module docstring), the classifier on ``device``.
 
     A classifier this project trains is trained and its GT statistics computed on the CPU (once per
@@ -218,14 +219,17 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         centered: FID mode (see :class:`EvalClassifier`).
         tracker: receives the classifier's own accuracies.
         device: where the returned classifier's model is.
+        share: a :class:`wat.tracking.FileShare` (None: none): a classifier missing here is fetched from
+            the store if another machine trained it (key ``classifier/<dataset>-<fingerprint>``), and one
+            trained here is put there.
     """
-    out = _load_eval_classifier(data_cfg, train, test, output_dir, centered, tracker)
+    out = _load_eval_classifier(data_cfg, train, test, output_dir, centered, tracker, share)
     out.model.to(device)
     return out
 
 
 def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                          centered: bool, tracker: Any) -> EvalClassifier:
+                          centered: bool, tracker: Any, share: Any) -> EvalClassifier:
     official = official_files(data_cfg)
     if official is not None:
         return _load_official(official, centered)
@@ -239,7 +243,10 @@ def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, tes
                                  nh_rnn=int(settings["nh_rnn"]), nh_mlp=list(settings["nh_mlp"]),
                                  use_bn=bool(settings["use_bn"]), dropout=float(settings["dropout"]))
     feats: dict[str, Tensor] = {}
+    key = f"classifier/{folder.name}"
     with exclusive(folder.parent / f".{folder.name}.lock"):  # parallel jobs train it once; the others wait
+        if not ck.exists() and share is not None and share.fetch(key, folder):
+            log.info("classifier %s: fetched from the store (trained on another machine)", key)
         if ck.exists():
             state = read_torch(ck)
             model.load_state_dict(state["model"])
@@ -261,6 +268,8 @@ def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, tes
             atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info,
                                                   "settings": dict(settings)}))
             atomic_write(folder / "info.json", lambda f: f.write_text(json.dumps(info, indent=1)))
+            if share is not None:
+                share.put(key, [ck, folder / "info.json"])
             log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
                      info["test_accuracy"])
     gt = {}

@@ -15,6 +15,7 @@ import logging
 import os
 import subprocess
 import sys
+import time
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from wat.config import config_hash, expand_all, register_resolvers
+from wat.config import config_hash, expand_all, register_resolvers, with_overlays
 from wat.data.dataset import MotionDataset
 from wat.data.loading import carve_validation, load_split, make_sampler, split_paths
 from wat.data.summary import table1_statistics
@@ -47,9 +48,12 @@ from wat.tracking import (
     copy_run,
     end_open_parents,
     experiment_id,
+    fetch_checkpoint,
+    file_share,
     finished_runs,
     flatten,
     mlflow_client,
+    shares_files,
     sigterm_as_interrupt,
     tracking_uri,
 )
@@ -199,7 +203,30 @@ def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_ru
         return NullTracker()
     name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
     return MLflowTracker(uri=tr["uri"], experiment=tr["experiment"], run_name=name, tags=tags,
-                         parent_run_id=parent_run_id, killed_by=killed_by, resume_run_id=resume_run_id)
+                         parent_run_id=parent_run_id, killed_by=killed_by, resume_run_id=resume_run_id,
+                         share=shares_files(tr, tr["uri"]))
+
+
+def fetch_unfinished(resolved: Mapping[str, Any], chash: str, rdir: Path) -> dict[str, Any]:
+    """The checkpoint of an unfinished run of this config from the store, for a machine that has none.
+
+    E.g. the retry of a sweep trial whose worker died on another machine: that worker logged its
+    checkpoint to the store every ``checkpoint_every`` epochs (``tracking.share``). The file is written
+    to ``rdir`` and its ``meta`` returned; ``{}`` (training from scratch, said in the log) if the
+    store has none or sharing is off.
+    """
+    tr = resolved["tracking"]
+    if not tr["enabled"] or not shares_files(tr, tr["uri"]):
+        return {}
+    run_id = fetch_checkpoint(mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT, finished=False)
+    if run_id is None:
+        log.info("no checkpoint of config %s in %s nor in the store: training from scratch", chash, rdir)
+        return {}
+    meta = checkpoint_meta(rdir / CHECKPOINT)
+    check_same_config(rdir / CHECKPOINT, meta, chash)
+    log.info("checkpoint of config %s fetched from the store (MLflow run %s, trained elsewhere): resuming it",
+             chash, run_id)
+    return meta
 
 
 def mark_finished(rdir: Path, metrics: Mapping[str, float]) -> None:
@@ -274,6 +301,8 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
     previous = checkpoint_meta(rdir / CHECKPOINT)  # an unreadable or foreign checkpoint, before any work too
     if previous:
         check_same_config(rdir / CHECKPOINT, previous, chash)
+    elif not evaluate_only:  # none here: a checkpoint another machine left in the store
+        previous = fetch_unfinished(resolved, chash, rdir)
     cfg, resolved = resolve_stage1(cfg, resolved, parent_run_id)
     data = load_data(data_cfg, paths["data_dir"])  # a missing data file is reported first
     official_files(data_cfg)  # the official classifier's files: checked before training, not after
@@ -305,7 +334,8 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
                               val_sampler=data.val_sampler, callbacks=callbacks)
         classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
-                                          eval_cfg["fid_mode"] == "standard", tracker, trainer.device)
+                                          eval_cfg["fid_mode"] == "standard", tracker, trainer.device,
+                                          file_share(resolved["tracking"], paths["output_dir"]))
         stop_fn = method_stop(cfg, data)
         scores: dict[str, float] = {}
         if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
@@ -403,8 +433,10 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     cfg, resolved, chash = prepare(cfg)
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
-    if not (rdir / "metrics.json").exists():
-        raise DataError(f"{rdir}: the run of config {chash} has not finished; nothing to test")
+    tr = resolved["tracking"]
+    if not (rdir / "metrics.json").exists() and not (tr["enabled"] and fetch_checkpoint(
+            mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT, finished=True)):
+        raise DataError(f"{rdir}: the run of config {chash} has not finished (here or in the store); nothing to test")
     trainer = make_trainer(resolved["trainer"])
     cfg, resolved = resolve_stage1(cfg, resolved, None)
     data = load_data(data_cfg, paths["data_dir"])
@@ -412,7 +444,8 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
         model = instantiate(cfg.method.model)
     load_weights(model, rdir / CHECKPOINT, resolved, trainer.dtype, trainer.device)
     classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
-                                      eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device)
+                                      eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device,
+                                      file_share(tr, paths["output_dir"]))
     stop_fn = method_stop(cfg, data)
     return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
 
@@ -496,6 +529,10 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
     directory is recorded instead: config, per-epoch history from the checkpoint, ``metrics.json``,
     the checkpoint and samples (tag ``recorded_from``).
 
+    A finished run of the config already in the experiment is returned as it is, except when this
+    request belongs to another parent (a multirun): the parent then gets a child tagged ``cached``
+    (:func:`cached_child`) that points at it, so the multirun lists every one of its configs.
+
     Returns:
         The run id in the requested experiment (None with tracking disabled).
     """
@@ -506,9 +543,11 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
     exp_id = experiment_id(client, tr["experiment"])
     chash = tags["config_hash"]
     here = finished_runs(client, chash, [exp_id])
-    if here:
-        return here[0].info.run_id
     parent = parent_run_id or os.environ.get(PARENT_ENV) or None
+    if here:
+        if parent and here[0].data.tags.get("mlflow.parentRunId") != parent:  # a multirun lists every child
+            return cached_child(client, exp_id, here[0], parent, tags, metrics)
+        return here[0].info.run_id
     new_tags = {**tags, **({"mlflow.parentRunId": parent} if parent else {})}
     source = sorted(finished_runs(client, chash), key=lambda r: "copied_from_run_id" in r.data.tags)  # originals first
     if source:
@@ -534,6 +573,29 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
             recorder.log_artifact(rdir / f)
     client.set_terminated(run_id, status="FINISHED")
     log.info("config %s finished in %s but the store has no run of it: recorded as run %s", chash, rdir, run_id)
+    return run_id
+
+
+def cached_child(client: Any, exp_id: str, original: Any, parent: str, tags: Mapping[str, str],
+                 metrics: Mapping[str, float]) -> str:
+    """A FINISHED child of ``parent`` standing for the finished run ``original`` (not retrained).
+
+    Tagged ``cached=true`` and ``cached_from_run_id``, with the final metrics; no params, no files
+    (they are the original's). ``reports`` and :func:`wat.tracking.finished_runs` skip such pointers.
+    """
+    from mlflow.entities import Metric
+
+    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    run_id = client.create_run(exp_id, run_name=name, tags={
+        **tags, "mlflow.parentRunId": parent, "mlflow.runName": name, "cached": "true",
+        "cached_from_run_id": original.info.run_id}).info.run_id
+    ts = int(time.time() * 1000)
+    items = [Metric(k, float(v), ts, 0) for k, v in metrics.items()]
+    for i in range(0, len(items), 1000):
+        client.log_batch(run_id, metrics=items[i : i + 1000])
+    client.set_terminated(run_id, status="FINISHED")
+    log.info("config %s already finished as MLflow run %s: listed under parent %s as run %s (tag cached)",
+             tags["config_hash"], original.info.run_id, parent, run_id)
     return run_id
 
 
@@ -658,7 +720,7 @@ def main() -> Any:
     from hydra.errors import ConfigCompositionException, OverrideParseException
 
     register_resolvers()
-    sys.argv = expand_all(sys.argv)
+    sys.argv = [sys.argv[0], *with_overlays(expand_all(sys.argv[1:]))]
     full = bool(os.environ.get("HYDRA_FULL_ERROR"))
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises its errors instead of printing them over several lines
     try:

@@ -45,6 +45,9 @@ class Tracker(Protocol):
     def log_artifact(self, path: str | Path) -> None:
         """Store a local file as an artifact."""
 
+    def log_checkpoint(self, path: str | Path) -> None:
+        """Store the training checkpoint ``path`` where another machine can resume from it (if sharing is on)."""
+
 
 def tracking_uri(tracking: Mapping[str, Any], output_dir: str) -> str:
     """The MLflow URI: ``MLFLOW_TRACKING_URI``, else ``tracking.uri``, else sqlite under ``output_dir``."""
@@ -54,6 +57,130 @@ def tracking_uri(tracking: Mapping[str, Any], output_dir: str) -> str:
     if tracking.get("uri"):
         return str(tracking["uri"])
     return "sqlite:///" + str(Path(output_dir).expanduser().resolve() / "mlflow.db")
+
+
+def shares_files(tracking: Mapping[str, Any], uri: str) -> bool:
+    """``tracking.share``: true, false, or ``auto`` = the store ``uri`` is a tracking server (``http(s)://``).
+
+    Sharing puts what another machine needs into the store: every checkpoint of a run (artifact
+    ``checkpoint/last.pt``, so a retry elsewhere resumes it) and the trained evaluation classifiers
+    (:class:`FileShare`). A local sqlite store is on this machine's disk already: ``auto`` leaves it off.
+    """
+    share = tracking["share"]
+    if share == "auto":
+        return uri.startswith(("http://", "https://"))
+    if not isinstance(share, bool):
+        from wat.errors import DataError
+
+        raise DataError(f"tracking.share: {share!r}; use true, false or auto")
+    return share
+
+
+CHECKPOINT_ARTIFACT = "checkpoint"
+"""Artifact folder of the checkpoint a running training logs every ``checkpoint_every`` epochs (sharing on)."""
+
+
+def fetch_checkpoint(client: Any, experiment: str, config_hash: str, dest: Path, *, finished: bool) -> str | None:
+    """Download a checkpoint of ``config_hash`` from the store to ``dest`` (written atomically).
+
+    ``finished=False``: the newest run that did not finish (RUNNING on a dead machine, FAILED, KILLED)
+    with the artifact ``checkpoint/<name>`` (logged while it trained, :func:`shares_files`), to resume
+    it. ``finished=True``: the newest FINISHED run's final ``<name>``, to evaluate it. ``<name>`` is
+    ``dest``'s file name.
+
+    Returns:
+        The run id it came from, or None if no such run has the artifact.
+    """
+    import shutil
+    import tempfile
+
+    from wat.files import atomic_write
+
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        return None
+    status = "= 'FINISHED'" if finished else "!= 'FINISHED'"
+    runs = client.search_runs([exp.experiment_id], f"tags.config_hash = '{config_hash}' and attributes.status {status}",
+                              order_by=["attributes.start_time DESC"], max_results=100)
+    folder = "" if finished else CHECKPOINT_ARTIFACT
+    path = f"{folder}/{dest.name}" if folder else dest.name
+    for run in runs:
+        if not any(a.path == path for a in client.list_artifacts(run.info.run_id, folder or None)):
+            continue
+        with tempfile.TemporaryDirectory() as tmp, _quiet_artifacts():
+            got = client.download_artifacts(run.info.run_id, path, tmp)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(dest, lambda f, got=got: shutil.copyfile(got, f))
+        return run.info.run_id
+    return None
+
+
+SHARED_EXPERIMENT = "wat-shared-files"
+"""The MLflow experiment holding files shared between machines (one run per key, tag ``shared_key``)."""
+
+
+class FileShare:
+    """Files kept in the MLflow store under a key, for other machines (e.g. a trained evaluation classifier).
+
+    Each key is a FINISHED run of :data:`SHARED_EXPERIMENT` tagged ``shared_key``; its artifacts are the
+    files. Two machines that put the same key at once leave two runs; :meth:`fetch` takes the oldest.
+    """
+
+    def __init__(self, client: Any) -> None:
+        self.client = client
+
+    def fetch(self, key: str, dest: Path) -> bool:
+        """Download the files of ``key`` into the folder ``dest`` (each written atomically); False if none."""
+        import shutil
+        import tempfile
+
+        from wat.files import atomic_write
+
+        exp = self.client.get_experiment_by_name(SHARED_EXPERIMENT)
+        if exp is None:
+            return False
+        runs = self.client.search_runs([exp.experiment_id], f"tags.shared_key = '{key}' and attributes.status = "
+                                       "'FINISHED'", order_by=["attributes.start_time ASC"], max_results=1)
+        if not runs:
+            return False
+        dest.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as tmp, _quiet_artifacts():
+            folder = Path(self.client.download_artifacts(runs[0].info.run_id, "", tmp))
+            for f in sorted(folder.iterdir()):
+                atomic_write(dest / f.name, lambda out, f=f: shutil.copyfile(f, out))
+        return True
+
+    def put(self, key: str, files: list[Path]) -> str:
+        """Store ``files`` under ``key``; returns the run id."""
+        exp_id = experiment_id(self.client, SHARED_EXPERIMENT)
+        run_id = self.client.create_run(exp_id, run_name=key, tags={"shared_key": key}).info.run_id
+        with _quiet_artifacts():
+            for f in files:
+                self.client.log_artifact(run_id, str(f))
+        self.client.set_terminated(run_id, status="FINISHED")
+        return run_id
+
+
+def file_share(tracking: Mapping[str, Any], output_dir: str) -> FileShare | None:
+    """The store's :class:`FileShare` when tracking is on and shares files (:func:`shares_files`), else None."""
+    if not tracking["enabled"]:
+        return None
+    uri = tracking_uri(tracking, output_dir)
+    return FileShare(mlflow_client(uri)) if shares_files(tracking, uri) else None
+
+
+@contextmanager
+def _quiet_artifacts() -> Iterator[None]:
+    """No MLflow progress bar on stderr while a few files move."""
+    before = os.environ.get("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR")
+    os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = "false"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", None)
+        else:
+            os.environ["MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR"] = before
 
 
 def mlflow_client(uri: str) -> Any:
@@ -101,13 +228,17 @@ def experiment_id(client: Any, name: str) -> str:
 
 
 def finished_runs(client: Any, config_hash: str, experiment_ids: list[str] | None = None) -> list[Any]:
-    """FINISHED runs tagged ``config_hash`` (newest first) in ``experiment_ids`` (None: every active experiment)."""
+    """FINISHED runs tagged ``config_hash`` (newest first) in ``experiment_ids`` (None: every active experiment).
+
+    Runs tagged ``cached`` (pointers to another run, :func:`wat.run.record_finished`) are left out.
+    """
     if experiment_ids is None:
         experiment_ids = [e.experiment_id for e in client.search_experiments()]
     if not experiment_ids:
         return []
-    return client.search_runs(experiment_ids, f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
+    runs = client.search_runs(experiment_ids, f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
                               order_by=["attributes.start_time DESC"], max_results=1000)
+    return [r for r in runs if r.data.tags.get("cached") != "true"]  # a pointer to a run holds no files of its own
 
 
 COPY_DROPS = ("mlflow.parentRunId", "mlflow.runName", "kind", "study", "trial", "optuna_state", "cached", "note")
@@ -143,19 +274,9 @@ def copy_run(client: Any, source: Any, experiment: str, tags: Mapping[str, str])
                for m in client.get_metric_history(src_id, key)]
     for i in range(0, len(metrics), 1000):
         client.log_batch(run_id, metrics=metrics[i : i + 1000])
-    quiet = {"MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false"}  # no progress bar on stderr for a few local files
-    before = {k: os.environ.get(k) for k in quiet}
-    os.environ.update(quiet)
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            if client.list_artifacts(src_id):
-                client.log_artifacts(run_id, client.download_artifacts(src_id, "", tmp))
-    finally:
-        for k, v in before.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    with tempfile.TemporaryDirectory() as tmp, _quiet_artifacts():
+        if client.list_artifacts(src_id):
+            client.log_artifacts(run_id, client.download_artifacts(src_id, "", tmp))
     client.set_terminated(run_id, status="FINISHED", end_time=source.info.end_time)
     return run_id
 
@@ -195,6 +316,9 @@ class NullTracker:
     def log_artifact(self, path: str | Path) -> None:  # noqa: D102
         pass
 
+    def log_checkpoint(self, path: str | Path) -> None:  # noqa: D102
+        pass
+
 
 class MLflowTracker:
     """One MLflow run, used as a context manager: an exception inside marks the run FAILED.
@@ -209,12 +333,14 @@ class MLflowTracker:
         resume_run_id: continue this run (set RUNNING again; its metric history goes on) if the store
             has it in ``experiment``, e.g. the run an interrupted training checkpoint belongs to;
             otherwise a new run is created.
+        share: log every checkpoint as the artifact ``checkpoint/last.pt`` (:func:`shares_files`).
     """
 
     def __init__(self, *, uri: str, experiment: str, run_name: str, tags: Mapping[str, str],
                  parent_run_id: str | None, killed_by: tuple[type[BaseException], ...] = (),
-                 resume_run_id: str | None = None) -> None:
+                 resume_run_id: str | None = None, share: bool = False) -> None:
         self.uri = uri
+        self.share = share
         self.experiment = experiment
         self.run_name = run_name
         self.tags = dict(tags)
@@ -289,6 +415,11 @@ class MLflowTracker:
 
     def log_artifact(self, path: str | Path) -> None:  # noqa: D102
         self._client.log_artifact(self.run_id, str(path))
+
+    def log_checkpoint(self, path: str | Path) -> None:  # noqa: D102
+        if self.share:
+            with _quiet_artifacts():
+                self._client.log_artifact(self.run_id, str(path), CHECKPOINT_ARTIFACT)
 
 
 _OPEN_PARENTS: dict[str, Any] = {}

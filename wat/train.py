@@ -335,6 +335,7 @@ class Trainer:
                     atomic_write(last, partial(torch.save, self._state(model, opt, sched, epoch + 1, history, meta)))
                     for e, m in unlogged:
                         tracker.log_metrics(m, step=e)
+                    tracker.log_checkpoint(last)  # where another machine can resume (tracking.share)
                 unlogged.clear()
             done = epoch + 1 - start
             eta = (time.perf_counter() - t_run) / done * (self.epochs - epoch - 1)
