@@ -101,19 +101,26 @@ def open_storage(url: str, heartbeat: Heartbeat | None = None,
     """A database URL (``sqlite:///``, ``postgresql+psycopg2://``, ...) or a journal file path.
 
     A database storage gets Optuna's heartbeat (``heartbeat``) and calls ``on_stale(study, trial)`` for
-    each trial that :func:`reap` fails for a stale heartbeat.
+    each trial that :func:`reap` fails for a stale heartbeat. Two machines that open a new database at
+    once both try to create Optuna's tables; the loser retries and finds them made.
     """
     if is_database(url):
         kwargs = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
         beat = {} if heartbeat is None else {"heartbeat_interval": heartbeat.interval, "grace_period": heartbeat.grace,
                                              "heartbeat_stale_trial_callback": on_stale}
-        try:
-            return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, **beat)
-        except Exception as exc:  # driver missing, server unreachable, bad URL
-            from sweeps.compose import one_line
+        for attempt in range(4):
+            try:
+                return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, **beat)
+            except ModuleNotFoundError as exc:
+                raise SweepError(f"storage {display_url(url)}: {exc}; install the driver: "
+                                 'pip install -e ".[postgres]"') from None
+            except Exception as exc:  # server unreachable, bad URL, or the schema created concurrently
+                if attempt < 3 and "already exists" in str(exc):  # another machine creates Optuna's tables now
+                    time.sleep(1.0 + attempt)
+                    continue
+                from sweeps.compose import one_line
 
-            hint = ("; install the driver: pip install -e \".[postgres]\"" if "psycopg" in str(exc) else "")
-            raise SweepError(f"storage {display_url(url)}: {one_line(exc)}{hint}") from None
+                raise SweepError(f"storage {display_url(url)}: {one_line(exc)}") from None
     from optuna.storages.journal import JournalFileBackend, JournalStorage
 
     return JournalStorage(JournalFileBackend(url))

@@ -18,6 +18,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -63,6 +64,12 @@ def _as_owner(cmd: list[str]) -> list[str]:
     return ["runuser", "-u", "postgres", "--", *cmd] if os.geteuid() == 0 else cmd
 
 
+def _run(cmd: list[str], **kw: object) -> None:
+    p = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if p.returncode:
+        raise RuntimeError(f"{' '.join(cmd)}: exit {p.returncode}: {(p.stdout + p.stderr)[-2000:]}")
+
+
 def _wait(what: str, ready: object, timeout: float, log: Path) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
@@ -88,26 +95,24 @@ def running_services(root: Path) -> Iterator[Services]:
     if bindir is None:
         raise RuntimeError("PostgreSQL is not installed (Debian: apt-get install postgresql)")
     root.mkdir(parents=True, exist_ok=True)
-    pgdata, sock, pgport = root / "pgdata", root / "sock", free_port()
+    # the cluster's own folder: the postgres user must reach it (pytest's folders are root's, mode 0700)
+    pgroot = Path(tempfile.mkdtemp(prefix="wat-pg-"))
+    pgdata, sock, pgport, pwfile = pgroot / "pgdata", pgroot / "sock", free_port(), pgroot / "pwfile"
     sock.mkdir()
-    pwfile = root / "pwfile"
     pwfile.write_text(PASSWORD + "\n")
     if os.geteuid() == 0:
-        shutil.chown(root, "postgres")
-        shutil.chown(sock, "postgres")
-        shutil.chown(pwfile, "postgres")
-    pglog = root / "postgres.log"
-    subprocess.run(_as_owner([str(bindir / "initdb"), "-D", str(pgdata), "-U", USER, f"--pwfile={pwfile}",
-                              "--auth=scram-sha-256", "-E", "UTF8"]), check=True, capture_output=True)
-    subprocess.run(_as_owner([str(bindir / "pg_ctl"), "-D", str(pgdata), "-l", str(pglog), "-w", "-o",
-                              f"-p {pgport} -k {sock} -c listen_addresses=127.0.0.1", "start"]),
-                   check=True, capture_output=True)
+        for p in (pgroot, sock, pwfile):
+            shutil.chown(p, "postgres")
+    pglog = pgroot / "postgres.log"
+    _run(_as_owner([str(bindir / "initdb"), "-D", str(pgdata), "-U", USER, f"--pwfile={pwfile}",
+                    "--auth=scram-sha-256", "-E", "UTF8"]))
+    _run(_as_owner([str(bindir / "pg_ctl"), "-D", str(pgdata), "-l", str(pglog), "-w", "-o",
+                    f"-p {pgport} -k {sock} -c listen_addresses=127.0.0.1", "start"]))
     server = None
     try:
         env = {**os.environ, "PGPASSWORD": PASSWORD}
         for db in ("mlflow", "optuna"):
-            subprocess.run([str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(pgport), "-U", USER, db],
-                           check=True, capture_output=True, env=env)
+            _run([str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(pgport), "-U", USER, db], env=env)
         base = f"postgresql+psycopg2://{USER}:{PASSWORD}@127.0.0.1:{pgport}"
         artifacts, port = root / "mlartifacts", free_port()
         mlog = root / "mlflow-server.log"
@@ -131,3 +136,4 @@ def running_services(root: Path) -> Iterator[Services]:
                 server.wait()
         subprocess.run(_as_owner([str(bindir / "pg_ctl"), "-D", str(pgdata), "-m", "fast", "-w", "stop"]),
                        capture_output=True)
+        shutil.rmtree(pgroot, ignore_errors=True)

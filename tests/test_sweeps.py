@@ -124,6 +124,52 @@ def test_bad_input_is_one_line_and_exit_1(tmp_path: Path, caplog: pytest.LogCapt
     assert not (tmp_path / "out").exists()
 
 
+def test_racing_top_ups_run_exactly_the_budget(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Coordinator B tops up from a view taken before A's top-up landed (both see an empty study): B enqueues
+    the same four slots again; the claims run each slot once and mark the other four duplicates; a dead
+    trial is retried in its slot with Optuna's retry history, at most ``max_retry`` times."""
+    from sweeps.study import claim, holds_slot, retry, top_up
+
+    storage = open_storage(str(tmp_path / "journal.log"))
+    study = optuna.create_study(study_name="race", storage=storage)
+    assert top_up(study, 4, [{"x": 1.0}], 3) == {"counted": 4, "retries": 0, "enqueued": 1, "blank": 3, "waiting": 4}
+    real, calls = study.get_trials, []
+
+    def stale_view(**kw: object) -> list:
+        calls.append(1)
+        return [] if len(calls) == 1 else real(**kw)
+
+    monkeypatch.setattr(study, "get_trials", stale_view)
+    top_up(study, 4, [{"x": 1.0}], 3)  # B: the stale first read, then enqueues slots 0..3 again
+    monkeypatch.setattr(study, "get_trials", real)
+    assert len(study.get_trials(states=(TrialState.WAITING,))) == 8
+    ran = []
+    while (t := claim(study, storage, 3)) is not None:
+        ran.append(t.number)
+        study.tell(t, 0.5)
+    trials = study.get_trials()
+    assert ran == [0, 1, 2, 3]  # the lowest-numbered trial of each slot; 4..7 are duplicates
+    assert [t.user_attrs.get("duplicate_of") for t in trials[4:]] == [0, 1, 2, 3]
+    assert all(t.state == TrialState.FAIL and not holds_slot(t, 3) for t in trials[4:])
+    assert trials[4].system_attrs["fixed_params"] == {"x": 1.0}  # the enqueued entry went to slot 0 both times
+    assert top_up(study, 4, [], 3)["waiting"] == 0 and top_up(study, 5, [], 3)["blank"] == 1  # raise: 1 more
+    # a dead trial (FAIL without an error of its own) frees its slot; its retries keep slot and parameters
+    t = claim(study, storage, 3)
+    assert t.user_attrs["slot"] == 4
+    study.tell(t, state=TrialState.FAIL)
+    dead = study.get_trials()[-1]
+    assert not holds_slot(dead, 3)
+    for k in range(3):
+        assert retry(study, study.get_trials()[-1], 3)
+        r = study.get_trials()[-1]
+        assert r.user_attrs == {"slot": 4, "retry_of": r.number - 1} and r.system_attrs["retry_history"] == \
+            list(range(dead.number, dead.number + k + 1))
+        study.tell(claim(study, storage, 3), state=TrialState.FAIL)
+    last = study.get_trials()[-1]
+    assert not retry(study, last, 3) and holds_slot(last, 3)  # out of retries: it counts as failed
+    assert top_up(study, 5, [], 3)["waiting"] == 0
+
+
 # --- end-to-end studies -----------------------------------------------------------------------------
 
 
