@@ -1,9 +1,9 @@
 """A PostgreSQL cluster and an ``mlflow server`` on it, started and stopped by the tests.
 
-These are the steps of the README's "Several machines" section, on 127.0.0.1: a cluster with a
-password (scram-sha-256), the databases ``mlflow`` and ``optuna`` owned by a user ``wat``, and an
-MLflow tracking server on the ``mlflow`` database that serves the artifacts itself
-(``--serve-artifacts``), so a machine that can reach the server can read every run's files.
+These are the steps of the README's "Several machines" section, on 127.0.0.1: a user ``wat`` with a
+password (scram-sha-256 over TCP), the databases ``mlflow`` and ``optuna`` owned by it, and an MLflow
+tracking server on the ``mlflow`` database that serves the artifacts itself (``--serve-artifacts``),
+so a machine that can reach the server can read every run's files.
 
 Run as root (CI), the cluster belongs to the ``postgres`` user, as PostgreSQL refuses to run as root.
 """
@@ -97,22 +97,24 @@ def running_services(root: Path) -> Iterator[Services]:
     root.mkdir(parents=True, exist_ok=True)
     # the cluster's own folder: the postgres user must reach it (pytest's folders are root's, mode 0700)
     pgroot = Path(tempfile.mkdtemp(prefix="wat-pg-"))
-    pgdata, sock, pgport, pwfile = pgroot / "pgdata", pgroot / "sock", free_port(), pgroot / "pwfile"
+    pgdata, sock, pgport = pgroot / "pgdata", pgroot / "sock", free_port()
     sock.mkdir()
-    pwfile.write_text(PASSWORD + "\n")
     if os.geteuid() == 0:
-        for p in (pgroot, sock, pwfile):
+        for p in (pgroot, sock):
             shutil.chown(p, "postgres")
     pglog = pgroot / "postgres.log"
-    _run(_as_owner([str(bindir / "initdb"), "-D", str(pgdata), "-U", USER, f"--pwfile={pwfile}",
-                    "--auth=scram-sha-256", "-E", "UTF8"]))
+    # README "Several machines", step 2, on a cluster of its own: local connections (the socket) are the
+    # administrator's, TCP connections need the password of the user the machines connect as
+    _run(_as_owner([str(bindir / "initdb"), "-D", str(pgdata), "-U", "postgres", "--auth-local=trust",
+                    "--auth-host=scram-sha-256", "-E", "UTF8"]))
     _run(_as_owner([str(bindir / "pg_ctl"), "-D", str(pgdata), "-l", str(pglog), "-w", "-o",
                     f"-p {pgport} -k {sock} -c listen_addresses=127.0.0.1", "start"]))
     server = None
     try:
-        env = {**os.environ, "PGPASSWORD": PASSWORD}
+        admin = ["-h", str(sock), "-p", str(pgport), "-U", "postgres"]
+        _run([str(bindir / "psql"), *admin, "-c", f"CREATE USER {USER} WITH PASSWORD '{PASSWORD}'"])
         for db in ("mlflow", "optuna"):
-            _run([str(bindir / "createdb"), "-h", "127.0.0.1", "-p", str(pgport), "-U", USER, db], env=env)
+            _run([str(bindir / "createdb"), *admin, "-O", USER, db])
         base = f"postgresql+psycopg2://{USER}:{PASSWORD}@127.0.0.1:{pgport}"
         artifacts, port = root / "mlartifacts", free_port()
         mlog = root / "mlflow-server.log"

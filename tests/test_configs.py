@@ -33,12 +33,13 @@ from wat.config import compose_config, config_hash, expand_all, register_resolve
 from wat.data.loading import synthetic_spec
 from wat.data.synthetic import SyntheticSpec
 from wat.data.training_sampler import TrainingSampler, prediction_horizon
+from wat.errors import DataError
 from wat.losses import RECONSTRUCTION_REDUCTIONS
 from wat.metrics.stop import stop_frames
 from wat.models.cvae import LOSS_TERMS
 from wat.models.predictor import Predictor
 from wat.precision import PRECISIONS
-from wat.tracking import MLflowTracker, NullTracker, tracking_uri
+from wat.tracking import MLflowTracker, NullTracker, shares_files, tracking_uri
 from wat.train import Trainer, lr_factor
 
 register_resolvers()
@@ -527,11 +528,16 @@ def test_tracking_option_builds_its_tracker(tracking: str, monkeypatch: pytest.M
     monkeypatch.setenv("WAT_OUTPUT_DIR", str(tmp_path))
     r = plain(compose(f"tracking={tracking}"))
     tr = r["tracking"]
-    assert set(tr) == {"enabled", "uri", "experiment"} and tr["enabled"] == (tracking != "none")
+    assert set(tr) == {"enabled", "uri", "experiment", "share"} and tr["enabled"] == (tracking != "none")
     uri = tracking_uri(tr, r["paths"]["output_dir"])
     assert uri == "sqlite:///" + str(tmp_path.resolve() / "mlflow.db")  # beside the run outputs
     monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://tracking.example:5000")
     assert tracking_uri(tr, r["paths"]["output_dir"]) == "http://tracking.example:5000"
+    # files are shared through a tracking server (auto), never through a local sqlite store
+    assert shares_files(tr, "http://tracking.example:5000") == (tracking == "mlflow")
+    assert not shares_files(tr, uri)
+    with pytest.raises(DataError, match="tracking.share: 'sometimes'; use true, false or auto"):
+        shares_files({**tr, "share": "sometimes"}, uri)
     if tr["enabled"]:
         tracker = MLflowTracker(uri=uri, experiment=tr["experiment"], run_name="r", tags={"seed": "0"},
                                 parent_run_id=None)

@@ -83,11 +83,12 @@ def runs_of(services: object, experiment: str = "wat") -> pd.DataFrame:
 
 def test_two_coordinators_started_together_run_exactly_the_budget(services: object, tmp_path: Path,
                                                                   data_dir: Path) -> None:
-    """Two machines start the same study at the same moment: exactly 4 counted trials for a budget of 4."""
+    """Two machines start the same study at the same moment (one with 2 worker processes): exactly 4 counted
+    trials for a budget of 4."""
     name = f"race{uuid.uuid4().hex[:6]}"
     spec = spec_file(tmp_path)
     procs = [subprocess.Popen(sweep_cmd(spec, name, services.postgres, tmp_path / f"machine{i}", data_dir,
-                                        "--n-trials=4"), env=env_for(services), cwd=tmp_path,
+                                        "--n-trials=4", f"--workers={2 - i}"), env=env_for(services), cwd=tmp_path,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for i in range(2)]
     outs = [p.communicate(timeout=400)[0] for p in procs]
     for p, out in zip(procs, outs, strict=True):
