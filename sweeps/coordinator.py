@@ -196,6 +196,9 @@ def sweep(opts: argparse.Namespace) -> int:
             ctx = replace(ctx, workers=max(1, min(workers, counts["waiting"])))
             t0 = time.perf_counter()
             ok = run_workers(ctx, ctx.workers)
+            if not ok and not study.get_trials(deepcopy=False, states=(TrialState.RUNNING, TrialState.WAITING)):
+                log.warning("the other workers retried the crashed workers' trials: the study is complete")
+                ok = True
             log.info("workers done in %.1f s", time.perf_counter() - t0)
         selected = ranked_best(optuna.load_study(study_name=name, storage=storage), spec)
         try:  # the test split, once, for the selected trial(s) only

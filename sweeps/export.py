@@ -1,11 +1,11 @@
 """Results of a study: config overlays of the best trial(s), Optuna's matplotlib plots, a Markdown summary.
 
-Overlays. The best trial becomes ``conf/sweep/<study>.yaml`` (git-ignored; a copy stays in the
-study's output folder as ``best.yaml``): a ``# @package _global_`` config holding the trial's
-overrides, group choices as ``override /group: option`` entries of its defaults list and values as
-keys, so ``python -m wat.run +sweep=<study>`` (or the compose API with ``+sweep=<study>``) composes
-the trial's config again (same config hash). Overrides of ``paths``, ``tracking`` and ``hydra`` say
-where a run logs, not what it computes, and are left out.
+Overlays. The best trial becomes ``<paths.output_dir>/sweeps/overlays/sweep/<study>.yaml`` (never the
+source tree; a copy stays in the study's output folder as ``best.yaml``): a ``# @package _global_``
+config holding the trial's overrides, group choices as ``override /group: option`` entries of its
+defaults list and values as keys, so ``python -m wat.run +sweep=<study>`` (or the compose API with
+``+sweep=<study>``) composes the trial's config again (same config hash). Overrides of ``paths``,
+``tracking`` and ``hydra`` say where a run logs, not what it computes, and are left out.
 
 Multi-objective studies export every Pareto trial as ``<study>_pareto_<k>.yaml`` (``k = 0`` is best
 on the first objective) and, as ``<study>.yaml``, the *compromise* trial: the Pareto trial nearest

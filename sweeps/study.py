@@ -110,7 +110,9 @@ def open_storage(url: str, heartbeat: Heartbeat | None = None,
                                              "heartbeat_stale_trial_callback": on_stale}
         for attempt in range(4):
             try:
-                return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, **beat)
+                with warnings.catch_warnings():  # the heartbeat arguments are "experimental" since Optuna 2.9
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    return optuna.storages.RDBStorage(url, engine_kwargs=kwargs, **beat)
             except ModuleNotFoundError as exc:
                 raise SweepError(f"storage {display_url(url)}: {exc}; install the driver: "
                                  'pip install -e ".[postgres]"') from None

@@ -348,6 +348,36 @@ def test_killed_study_resumes(study_env: dict, caplog: pytest.LogCaptureFixture)
 
 
 @pytest.mark.slow
+def test_worker_killed_mid_study_is_retried_while_the_study_runs(study_env: dict) -> None:
+    """Journal file, 2 workers: SIGKILL one worker process mid-training; the other notices within its heartbeat
+    interval (same host: the pid check) and retries the trial in its slot, from its checkpoint, before the
+    coordinator ends; exactly the budget is counted."""
+    env = study_env
+    spec = write_spec(env["tmp"], {**raw_spec(), "enqueue": []})
+    p = cli(env, [f"study={spec}", "--n-trials=2", "--workers=2", "--heartbeat-interval=1", "--grace-period=2",
+                  "trainer.epochs=16", "trainer.epochs_fix=16"])
+    journal = env["out"] / "sweeps" / env["name"] / "journal.log"
+    deadline, victim = time.time() + 240, None
+    while time.time() < deadline and victim is None:
+        time.sleep(0.3)
+        if journal.exists():
+            running = [t for t in load(env).trials if t.state == TrialState.RUNNING and "worker" in t.user_attrs]
+            if len(running) == 2 and len(running[0].intermediate_values) >= 2:
+                victim = running[0]
+    assert victim is not None, "two trials never ran at once"
+    os.kill(int(victim.user_attrs["worker"].rpartition(":")[2]), signal.SIGKILL)
+    out = finish(p)
+    study = load(env)
+    dead = study.trials[victim.number]
+    assert dead.state == TrialState.FAIL and "is not running" in dead.user_attrs["interrupted"]
+    (retried,) = [t for t in study.trials if t.user_attrs.get("retry_of") == victim.number]
+    assert retried.state == TrialState.COMPLETE and retried.params == dead.params
+    assert retried.user_attrs["slot"] == dead.user_attrs["slot"]
+    assert sum(t.state == TrialState.COMPLETE for t in study.trials) == 2 and len(study.trials) == 3
+    assert "resuming from" in out and "the other workers retried the crashed workers' trials" in out
+
+
+@pytest.mark.slow
 def test_pareto_study_exports_every_pareto_trial(study_env: dict) -> None:
     """A two-objective study (in this process, on an sqlite storage): no pruning, Pareto overlays and plot."""
     env = study_env
