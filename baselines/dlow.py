@@ -182,6 +182,13 @@ class DLowVAE(Predictor):
                         device=history.device)
         return self.decode_codes(history, action, z, horizon)
 
+    def sample_posterior(self, batch: MotionBatch, k: int, generator: torch.Generator | None) -> Tensor:
+        """:meth:`wat.models.predictor.Predictor.sample_posterior`: ``k`` codes ``z ~ q(z | X, Y, a)`` per row."""
+        mu, logvar = self.net.posterior(batch.history, batch.future, batch.end_index, batch.mask, batch.action)
+        eps = torch.randn((mu.shape[0], k, mu.shape[1]), generator=generator, dtype=mu.dtype, device=mu.device)
+        z = mu[:, None] + eps * torch.exp(0.5 * logvar)[:, None]  # (B, K, nz)
+        return self.decode_codes(batch.history, batch.action, z, batch.future.shape[1])
+
 
 def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
     """The stage-1 (``dlow_vae``) weights of an MLflow run: its ``last.pt`` artifact's ``"model"`` entry.

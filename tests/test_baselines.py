@@ -35,6 +35,7 @@ from baselines.act2mot import (
 from baselines.dlow import DLow, best_of_k_error, diversity_kernel
 from wat.config import register_resolvers
 from wat.data.loading import load_split, make_sampler
+from wat.losses import kl_gaussians
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
 
@@ -127,10 +128,10 @@ def paper_objective(method: str, model: Predictor, cfg: DictConfig, batch: Motio
             terms = {"rec": rec(pred, y, m, p["rec_reduction"]),
                      "smooth": smoothness(h, pred, p["smooth_length"], p["smooth_basis"], p["smooth_squared"]),
                      "last": last_frame(h, pred), "kl": kl(mu, logvar, *bb.prior(h, a)).mean()}
-        elif method == "actor":  # per-dim masked MSE; KL to N(0, I) summed over the batch (ACTOR's)
+        elif method == "actor":  # per-dim masked MSE; KL to N(0, I) per row (weighted at ACTOR's per-row price)
             mu, logvar = model.posterior(y, m, a)
             pred = model.decode(h, a, draw(mu, logvar), horizon)
-            terms = {"rec": rec(pred, y, m, p["rec_reduction"]) / d, "kl": kl(mu, logvar).sum()}
+            terms = {"rec": rec(pred, y, m, p["rec_reduction"]) / d, "kl": kl(mu, logvar).mean()}
         elif method == "dlow_vae":  # DLow's VAE loss: + lambda_v mean_b ||x_N - yhat_1||^2, prior N(0, I)
             mu, logvar = model.net.posterior(h, y, batch.end_index, m, a)
             pred = model.net.decode(h, a, draw(mu, logvar), horizon=horizon)
@@ -454,3 +455,63 @@ def test_metrics_and_models_load_neither_mlflow_nor_optuna(import_graph: dict[st
     assert {"wat.metrics.fid", "wat.metrics.dtw", "wat.models.cvae", "wat.models.classifier",
             "wat.models.backbones.transformer"} <= set(probe["imported"])
     assert {"mlflow", "optuna", "baselines", "reports", "sweeps"} & set(probe["loaded"]) == set()
+
+
+def test_actor_decoder_memory_is_z_plus_the_action_bias_and_every_frame_reads_it(
+        batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    """ACTOR's decoder memory is one token, ``z + b_a`` (no history tokens): every future frame's output
+    depends on the action and on ``z``; the history reaches the frames through the queries."""
+    model, _ = build("actor", monkeypatch)
+    model.eval()
+    seen = []
+    hook = model.decoder.register_forward_pre_hook(lambda mod, args: seen.append(args[1].detach().clone()))
+    h, a, horizon = batch.history, batch.action, 12
+    z = torch.randn(h.shape[0], model.d_model, generator=torch.Generator().manual_seed(3))
+    out = model.decode(h, a, z, horizon)
+    hook.remove()
+    (memory,) = seen
+    assert memory.shape == (h.shape[0], 1, model.d_model)
+    torch.testing.assert_close(memory[:, 0], z + model.action_bias[a].detach())
+    # every frame of every row moves with the action bias of its own label
+    bias = model.action_bias
+    for t in range(horizon):
+        g = torch.autograd.grad(model.decode(h, a, z, horizon)[:, t].sum(), bias)[0]
+        assert (g[a].abs().sum(1) > 0).all(), t
+    other = (a + 1) % model.n_action
+    with torch.no_grad():
+        assert ((model.decode(h, other, z, horizon) - out).abs().amax(dim=2) > 0).all()  # each (row, frame)
+        assert ((model.decode(h, a, z + 1.0, horizon) - out).abs().amax(dim=2) > 0).all()
+        moved = h.clone()
+        moved[:, 0] += 1.0  # an early history frame: reaches the future only through the queries' self-attention
+        assert ((model.decode(moved, a, z, horizon) - out).abs().amax(dim=2) > 0).all()
+
+
+def test_actor_posterior_heads_start_at_the_prior_and_the_kl_can_reach_it(
+        batch: MotionBatch, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The mu / logvar heads are small-initialised linear maps (not the post-LayerNorm outputs): at
+    initialisation the per-row KL to N(0, I) is ~0, and the KL alone is driven back near 0 within a few
+    hundred steps after the heads were pushed far off; the loss's KL term is the per-row mean."""
+    model, _ = build("actor", monkeypatch)
+    model.eval()
+    mu, logvar = model.posterior(batch.future, batch.mask, batch.action)
+    zeros = torch.zeros_like(mu)
+    kl0 = kl_gaussians(mu, logvar, zeros, zeros)  # (B,)
+    d = model.d_model
+    # |mu|, |logvar| <= ||W|| ||token|| ~ 1e-3 sqrt(d) * sqrt(d) per dim: KL ~ d * 1e-5
+    assert float(kl0.max()) < 1e-3 * d
+    _, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    assert float(terms["kl"]) == pytest.approx(float(kl0.mean()), rel=0.05, abs=1e-6)  # per row, not summed
+    with torch.no_grad():  # push the posterior far from the prior
+        model.mu_head.bias.fill_(3.0)
+        model.logvar_head.bias.fill_(-4.0)
+    mu, logvar = model.posterior(batch.future, batch.mask, batch.action)
+    start = float(kl_gaussians(mu, logvar, zeros, zeros).mean())
+    assert start > 5 * d
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)  # Adam moves each parameter by <= lr per step
+    for _ in range(300):
+        opt.zero_grad()
+        mu, logvar = model.posterior(batch.future, batch.mask, batch.action)
+        kl_gaussians(mu, logvar, zeros, zeros).mean().backward()
+        opt.step()
+    end = float(kl_gaussians(*model.posterior(batch.future, batch.mask, batch.action), zeros, zeros).mean())
+    assert end < 0.05 * start

@@ -205,11 +205,11 @@ def test_prepare_clamps_epochs_fix_before_hashing(caplog: pytest.LogCaptureFixtu
 
 @pytest.mark.parametrize(("field", "value"), [("k", 1), ("histories_per_action", 0), ("batch_histories", 0),
                                               ("chain_steps", -1), ("seeds", []), ("dtw_backend", "fast"),
-                                              ("figure_samples", 0)])
+                                              ("figure_samples", 0), ("diagnostics", "yes")])
 def test_check_eval_names_the_bad_field(field: str, value: object) -> None:
     good = {"k": 3, "histories_per_action": 2, "seeds": [26], "batch_histories": 2, "dtw_backend": "exact",
             "chain_steps": 2, "chain_histories_per_action": 1, "fid_mode": "paper", "figure_samples": 2,
-            "validation": False, "test": True}
+            "validation": False, "test": True, "diagnostics": True}
     check_eval(good)
     with pytest.raises(DataError, match=rf"^eval\.{field} must be "):
         check_eval({**good, field: value})

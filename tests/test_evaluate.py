@@ -52,7 +52,7 @@ def test_split(tmp_path: Path) -> MotionDataset:
 
 DS = {"max_len": 30, "t_his": 5, "min_len": 8, "sampler": {"padding": 10}, "stop": {"window": 3, "threshold": 1e-6}}
 EV = {"k": 3, "histories_per_action": 2, "batch_histories": 3, "dtw_backend": "exact", "seeds": [1, 2],
-      "chain_steps": 3, "chain_histories_per_action": 1, "figure_samples": 2}
+      "chain_steps": 3, "chain_histories_per_action": 1, "figure_samples": 2, "diagnostics": True}
 
 
 def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> None:
@@ -76,6 +76,64 @@ def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> N
     err_b = np.sqrt((0.1 * np.minimum(t + 1, 12)) ** 2).mean()
     assert m["ade"] == pytest.approx((err_a + err_b) / 2)
     assert m["ade_w"] <= m["ade"] + 1e-9  # DTW can only lower the aligned error
+
+
+class ScriptedCVAE(Scripted):
+    """:class:`Scripted` with an encoder whose posterior samples are the GT future itself (a perfect code)."""
+
+    def __init__(self, move: int) -> None:
+        super().__init__(move)
+        self.posterior_batches: list[MotionBatch] = []
+
+    def sample_posterior(self, batch, k, generator):
+        self.posterior_batches.append(batch)
+        return batch.future[:, None].expand(-1, k, -1, -1)  # (B, K, H, D)
+
+
+def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionDataset,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_prior`` is ``acc`` of the GT-label
+    samples; ``diag_acc_posterior`` decodes the posterior of the GT future, shaped as the training sampler
+    shapes a true continuation. A classifier that hits iff it reads an even frame index makes each value
+    computable by hand; a method without an encoder reports no posterior value."""
+    import wat.evaluate as ev
+
+    reads: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def fake_classify(classifier, motion, stop, label):  # noqa: ANN001, ANN202
+        reads.append((motion.clone(), stop.clone()))
+        return torch.zeros(len(stop), 1), stop % 2 == 0
+
+    monkeypatch.setattr(ev, "_classify_at_stop", fake_classify)
+    monkeypatch.setattr(ev, "_distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    model = ScriptedCVAE(move=12)
+    m, _ = evaluate_seed(model, test_split, EV, DS, 0, torch.float64, classifier=object())
+    hist = ev.draw_histories(test_split, EV["histories_per_action"], np.random.default_rng(0))
+    gt_len = np.array([len(s) - 5 for _, s in hist])  # (4,): 2 histories per action
+    n_act, k = 2, EV["k"]
+    prior, at_gt, post = reads[0::3], reads[1::3], reads[2::3]
+    assert all((st == 5 + 11).all() for _, st in prior) and m["acc"] == 100.0  # 12 frames: stop frame 16
+    want_gt = np.repeat(4 + gt_len, n_act * k)
+    np.testing.assert_array_equal(torch.cat([st for _, st in at_gt]).numpy(), want_gt)
+    assert m["acc_gtlen"] == pytest.approx(100.0 * np.mean(want_gt % 2 == 0))
+    assert m["diag_acc_prior"] == 100.0
+    stops_post = torch.cat([st for _, st in post]).numpy()
+    assert m["diag_acc_posterior"] == pytest.approx(100.0 * np.mean(stops_post % 2 == 0))
+    assert m["diag_pred_len_posterior"] == pytest.approx(np.mean(stops_post - 5 + 1))
+    b = torch.cat([pb.future for pb in model.posterior_batches])  # (4, H, D)
+    mask = torch.cat([pb.mask for pb in model.posterior_batches])
+    for j, (ai, s) in enumerate(hist):  # the GT frames, then the last one repeated; T + P supervised frames
+        t = gt_len[j]
+        np.testing.assert_allclose(b[j, :t].numpy(), s[5:])
+        np.testing.assert_allclose(b[j, t:].numpy(), np.repeat(s[-1:], b.shape[1] - t, axis=0))
+        assert mask[j].tolist() == [1.0] * min(t + 10, b.shape[1]) + [0.0] * max(0, b.shape[1] - t - 10)
+        assert int(torch.cat([pb.end_index for pb in model.posterior_batches])[j]) == t - 1
+        assert int(torch.cat([pb.action for pb in model.posterior_batches])[j]) == ai
+    reads.clear()
+    m2, _ = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=object())
+    assert "diag_acc_posterior" not in m2 and m2["diag_acc_prior"] == 100.0
+    assert {k: v for k, v in m2.items() if not k.startswith("diag")} == \
+        {k: v for k, v in m.items() if not k.startswith("diag")}  # the diagnostics draw from their own streams
 
 
 def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:

@@ -17,6 +17,16 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
   official non-centred second moment on both sides; "standard": centred covariances);
 * ``pred_len``: mean predicted future length; ``stopped``: share of samples that stop before ``T_max``;
   ``gt_len``: mean length of the evaluated histories' ground-truth futures (what ``pred_len`` compares with).
+* ``acc_gtlen``: ``acc`` with every sample read at its history's GT future length instead of its stop
+  frame: the fixed-duration mode (ACTOR's native one). ``acc`` low but ``acc_gtlen`` high means "does not
+  stop"; both low means "does not perform the label".
+
+Diagnostics (``eval.diagnostics``; drawn from their own generators, so the metrics above do not change):
+``diag_acc_prior`` is ``acc`` over the samples drawn with the GT label only; ``diag_acc_posterior`` the
+same with the codes drawn from the method's posterior of the GT future
+(:meth:`wat.models.predictor.Predictor.sample_posterior`; methods without an encoder report none), and
+``diag_pred_len_posterior`` their mean stopped length. Posterior high and prior low: the prior does not
+cover the codes the decoder learned on (the prior/posterior gap).
 
 Table 4 (``evaluate_chains``): sequences of ``chain_steps`` random labels per history; step ``s``
 conditions on the last ``t_his`` frames of step ``s - 1``'s prediction cut at its stop frame (step 1:
@@ -63,6 +73,7 @@ from wat.metrics import (
 )
 from wat.models.classifier import classify
 from wat.models.predictor import Predictor
+from wat.types import MotionBatch
 
 log = logging.getLogger("wat.evaluate")
 
@@ -107,6 +118,31 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
             torch.from_numpy(lens).to(device=device, dtype=torch.int64))
 
 
+def posterior_batch(history: torch.Tensor, action: torch.Tensor, gt_pad: torch.Tensor, gt_len: torch.Tensor,
+                    horizon: int, data_cfg: Mapping[str, Any]) -> MotionBatch:
+    """The GT futures of test histories shaped as the training sampler shapes a true continuation.
+
+    Args:
+        history: ``(B, t_his, D)``.
+        action: ``(B,)`` the GT labels.
+        gt_pad: ``(B, T_max, D)`` zero-padded GT futures; ``gt_len``: ``(B,)`` their lengths ``T``.
+        horizon: ``H``.
+        data_cfg: the dataset config (``sampler.padding``: the ``P`` supervised padding frames).
+
+    Returns:
+        A :class:`MotionBatch`: ``future`` the ``T`` frames then the last one repeated up to ``H``; ``mask``
+        1 on the ``T + P`` supervised frames; ``end_index = T - 1``; ``t0 = 0``.
+    """
+    t = torch.arange(horizon, device=history.device)  # (H,)
+    last = (gt_len - 1).clamp(max=gt_pad.shape[1] - 1)  # (B,)
+    src = torch.minimum(t[None, :], last[:, None])  # (B, H): frame t, or the last real one after the end
+    future = torch.gather(gt_pad, 1, src[:, :, None].expand(-1, -1, gt_pad.shape[2]))  # (B, H, D)
+    pad = int(data_cfg["sampler"]["padding"])
+    mask = (t[None, :] < (gt_len + pad)[:, None]).to(history.dtype)  # (B, H)
+    return MotionBatch(history=history, future=future, mask=mask, end_index=gt_len - 1,
+                       t0=torch.zeros_like(gt_len), action=action, history_action=action)
+
+
 @torch.no_grad()
 def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any],
                   seed: int, dtype: torch.dtype, classifier: EvalClassifier | None, stop_fn: StopFn | None = None
@@ -135,6 +171,12 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     hits: list[torch.Tensor] = []
     model.eval()
     bh = int(eval_cfg["batch_histories"])
+    diagnostics = bool(eval_cfg["diagnostics"]) and classifier is not None
+    post_gen = torch.Generator(device=dev).manual_seed(seed + 7)  # the diagnostics' own streams
+    post_stop_gen = torch.Generator().manual_seed(seed + 8)
+    hits_gtlen: list[torch.Tensor] = []
+    diag: dict[str, list[torch.Tensor]] = {"diag_acc_prior": [], "diag_acc_posterior": [],
+                                           "diag_pred_len_posterior": []}
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
         x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(device=dev, dtype=dtype)  # (b, t_his, D)
@@ -145,17 +187,30 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         full = torch.cat([xr[:, None].expand(-1, k, -1, -1), y], dim=2)  # (b*A, K, t_his+H, D)
         stop = _stops(full.flatten(0, 1), labels.repeat_interleave(k), data_cfg, stop_fn, stop_gen)
         lens = stop_lengths(stop, t_his).view(b * n_act, k)  # (b*A, K) future frames kept
+        gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)], device=dev)
+        gt_pad, gt_len = gt_futures(chunk, t_his, dtype, dev)
         per_group["div"].append(diversity(y[:, :, :div_frames]))
         per_group["div_w"].append(diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])))
         if classifier is not None:
             f, ok = _classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
+            at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
+            hits_gtlen.append(_classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
+        if diagnostics:
+            diag["diag_acc_prior"].append(ok.view(b * n_act, k)[gt_rows.cpu()].float().flatten())
+            gt_labels = torch.tensor([ai for ai, _ in chunk], device=dev)
+            y_post = model.sample_posterior(posterior_batch(x, gt_labels, gt_pad, gt_len, horizon, data_cfg), k,
+                                            post_gen)
+            if y_post is not None:  # (b, K, H, D)
+                full_p = torch.cat([x[:, None].expand(-1, k, -1, -1), y_post], dim=2).flatten(0, 1)
+                stop_p = _stops(full_p, gt_labels.repeat_interleave(k), data_cfg, stop_fn, post_stop_gen)
+                ok_p = _classify_at_stop(classifier, full_p, stop_p, gt_labels.repeat_interleave(k))[1]
+                diag["diag_acc_posterior"].append(ok_p.float())
+                diag["diag_pred_len_posterior"].append(stop_lengths(stop_p, t_his).float())
         group_lens.append(lens)
         per_group["pred_len"].append(lens.float().mean(1))
         per_group["stopped"].append((lens < horizon).float().mean(1))
-        gt_rows = torch.tensor([j * n_act + ai for j, (ai, _) in enumerate(chunk)], device=dev)
-        gt_pad, gt_len = gt_futures(chunk, t_his, dtype, dev)
         per_group["gt_len"].append(gt_len.float().repeat_interleave(n_act))  # per group: its history's GT length
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
         per_group["ade"].append(ade(y_gt, gt_pad, gt_len))
@@ -164,6 +219,10 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     out = {m: float(np.mean(v)) for m, v in values.items()}
     if classifier is not None:
         out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
+        out["acc_gtlen"] = 100.0 * float(torch.cat(hits_gtlen).float().mean())
+    for m, v in diag.items():
+        if v:
+            out[m] = float(torch.cat(v).double().mean().cpu()) * (100.0 if m.startswith("diag_acc") else 1.0)
     groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).cpu().numpy(),
               **{m: values[m] for m in ("div", "div_w", "ade", "ade_w")}}
     return out, groups

@@ -617,7 +617,7 @@ def check_eval(eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any] | None =
     seeds = eval_cfg.get("seeds")
     if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
         raise DataError(f"eval.seeds must be a non-empty list of integers, got {seeds!r}")
-    for field in ("validation", "test"):
+    for field in ("validation", "test", "diagnostics"):
         if not isinstance(eval_cfg.get(field), bool):
             raise DataError(f"eval.{field} must be true or false, got {eval_cfg.get(field)!r}")
     if data_cfg is not None and not eval_cfg["test"] and not (eval_cfg["validation"] and data_cfg.get("val")):

@@ -8,6 +8,9 @@ chain_steps: 2
 chain_histories_per_action: 1
 fid_mode: paper
 figure_samples: 2
+# acc with codes from the method's posterior of the GT future vs from its prior (diag_acc_*; own
+# random streams: the other metrics do not change)
+diagnostics: true
 # also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
 # test split is evaluated once, at the end (eval.test)
 validation: false

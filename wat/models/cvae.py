@@ -187,3 +187,14 @@ class WAT(Predictor):
         act = action.repeat_interleave(k, dim=0)  # (B*K,)
         pred = self.decode(hist, act, z, horizon)  # (B*K, H, D)
         return pred.reshape(b, k, horizon, d)  # (B, K, H, D)
+
+    def sample_posterior(self, batch: MotionBatch, k: int, generator: torch.Generator | None) -> Tensor:
+        """:meth:`wat.models.predictor.Predictor.sample_posterior`: ``z ~ q(z | X, Y, a)``, then :meth:`decode`."""
+        mu, logvar = self.backbone.posterior(batch.history, batch.future, batch.end_index, batch.mask,
+                                             batch.action)  # (B, nz) each
+        b, _, d = batch.history.shape
+        mu, logvar = mu.repeat_interleave(k, dim=0), logvar.repeat_interleave(k, dim=0)  # (B*K, nz)
+        z = mu + _gaussian_noise(mu, generator) * torch.exp(0.5 * logvar)
+        pred = self.decode(batch.history.repeat_interleave(k, dim=0), batch.action.repeat_interleave(k, dim=0), z,
+                           batch.future.shape[1])
+        return pred.reshape(b, k, -1, d)  # (B, K, H, D)

@@ -59,3 +59,20 @@ class Predictor(nn.Module, abc.ABC):
         Returns:
             ``(B, K, H, D)`` predicted future poses; ``[:, j]`` is the ``j``-th sample of each row.
         """
+
+    def sample_posterior(self, batch: MotionBatch, k: int, generator: torch.Generator | None) -> Tensor | None:
+        """Draw ``k`` futures per row with ``z`` from the posterior ``q(z | GT future)``, not the prior.
+
+        A diagnostic (``wat.evaluate``: ``acc_posterior`` vs ``acc_prior``): if codes of the encoded GT
+        futures perform the label and codes of the prior do not, the prior/posterior gap is the cause.
+
+        Args:
+            batch: the GT futures as the training sampler shapes them (``future``, ``mask``, ``end_index``,
+                ``action`` the GT label, ``history``).
+            k: samples per row.
+            generator: source of the posterior noise.
+
+        Returns:
+            ``(B, K, H, D)`` with ``H = batch.future.shape[1]``; None for a method without an encoder.
+        """
+        return None
