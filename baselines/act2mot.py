@@ -295,6 +295,23 @@ class Act2Mot(Predictor):
         """
         return self.sample_with_stop(history, action, k, horizon, generator)[0]
 
+    def sample_posterior(self, batch: MotionBatch, k: int, generator: torch.Generator | None) -> Tensor:
+        """:meth:`wat.models.predictor.Predictor.sample_posterior`: per-frame codes ``z_t ~ q(z_t | y_<=t)`` of
+        the GT future on its supervised frames (the learned prior after them), decoded from the model's own
+        output (no teacher forcing), as A2M's training rollout with self-feeding."""
+        b, horizon, d = batch.future.shape
+        history, future = batch.history.repeat_interleave(k, dim=0), batch.future.repeat_interleave(k, dim=0)
+        mask = batch.mask.repeat_interleave(k, dim=0)  # (B*K, H)
+        h_x = self._encode_history(history)
+        cond = self._conditions(h_x, batch.action.repeat_interleave(k, dim=0), horizon)  # (B*K, H, n_cond)
+        h_q, _ = self.post_rnn(self.post_embed(torch.cat([future, cond], dim=2)))  # (B*K, H, nh)
+        mu_q, logvar_q = self.post_mu(h_q), self.post_logvar(h_q)  # (B*K, H, nz) each
+        eps_q = torch.randn(mu_q.shape, generator=generator, dtype=mu_q.dtype, device=mu_q.device)
+        eps_p = torch.randn(mu_q.shape, generator=generator, dtype=mu_q.dtype, device=mu_q.device)
+        z_q = mu_q + eps_q * torch.exp(0.5 * logvar_q)
+        pred = self._rollout(history[:, -1], h_x, cond, eps_p, None, z_q, mask)[0]  # (B*K, H, D)
+        return pred.reshape(b, k, horizon, d)
+
 
 # ---------------------------------------------------------------------------------------------------------
 # Stop strategies (docs/baselines.md, "Stopping Action2Motion"): WAT's variance rule (eq. 8) never fires, or

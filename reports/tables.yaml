@@ -37,6 +37,13 @@ metrics:  # better: higher | lower | null (no bold); decimals as in the paper
   div: {latex: '$Div\uparrow$', md: "Div ↑", better: higher, decimals: 2}
   ade_w: {latex: '$ADE_w\downarrow$', md: "ADE_w ↓", better: lower, decimals: 2}
   ade: {latex: '$ADE\downarrow$', md: "ADE ↓", better: lower, decimals: 2}
+  # the diagnostics table (not in the paper; docs/evaluation.md)
+  acc_gtlen: {latex: 'Acc@GT len.', md: "Acc@GT len.", better: null, decimals: 1}
+  diag_acc_prior: {latex: 'Acc GT label', md: "Acc GT label", better: null, decimals: 1}
+  diag_acc_other_labels: {latex: 'Acc other labels', md: "Acc other labels", better: null, decimals: 1}
+  diag_acc_posterior: {latex: 'Acc posterior', md: "Acc posterior", better: null, decimals: 1}
+  pred_len: {latex: 'pred. len.', md: "pred. len.", better: null, decimals: 1}
+  gt_len: {latex: 'GT len.', md: "GT len.", better: null, decimals: 1}
 
 methods:  # baselines ignore the backbone; their runs carry the default (rnn)
   act2mot: {latex: "Act2Mot [17]", md: "Act2Mot", select: {method: act2mot, backbone: rnn}}
@@ -144,3 +151,16 @@ tables:
     columns: [metrics]
     metrics: [acc, fid_tr, fid_te, div_w, div]
     best_within: [dataset, backbones]
+  diagnostics:
+    title: "Diagnostics: does it stop, does it follow the label, does its prior cover its posterior"
+    caption: >-
+      \textbf{Diagnostics} (not in the paper). Acc at the variance stop and with every sample read at its
+      history's GT length (Acc@GT len.); Acc of the samples drawn with the history's own label and with
+      the other labels; Acc with the codes drawn from the posterior of the encoded GT future (methods with
+      an encoder); mean predicted and GT future lengths.
+    label: tab:diagnostics
+    filter: {ablation: both}
+    rows: [dataset, methods]
+    columns: [metrics]
+    metrics: [acc, acc_gtlen, diag_acc_prior, diag_acc_other_labels, diag_acc_posterior, pred_len, gt_len]
+    best_within: null

@@ -515,3 +515,23 @@ def test_actor_posterior_heads_start_at_the_prior_and_the_kl_can_reach_it(
         opt.step()
     end = float(kl_gaussians(*model.posterior(batch.future, batch.mask, batch.action), zeros, zeros).mean())
     assert end < 0.05 * start
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_posterior_samples_for_every_method_with_an_encoder(method: str, batch: MotionBatch,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """``sample_posterior`` (the evaluation's prior/posterior diagnostic): ``(B, K, H, D)``, reproducible from its
+    generator, different from the prior samples, for every method with an encoder; None for DLow's mapping
+    network (its codes come from no encoder)."""
+    model, _ = build(method, monkeypatch)
+    model.eval()
+    with torch.no_grad():
+        out = model.sample_posterior(batch, 3, torch.Generator().manual_seed(0))
+        if method == "dlow":
+            assert out is None
+            return
+        again = model.sample_posterior(batch, 3, torch.Generator().manual_seed(0))
+        prior = model.sample(batch.history, batch.action, 3, batch.future.shape[1], torch.Generator().manual_seed(0))
+    assert out.shape == (batch.size, 3, *batch.future.shape[1:]) and torch.isfinite(out).all()
+    torch.testing.assert_close(out, again)
+    assert not torch.allclose(out, prior)

@@ -116,7 +116,7 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
     want_gt = np.repeat(4 + gt_len, n_act * k)
     np.testing.assert_array_equal(torch.cat([st for _, st in at_gt]).numpy(), want_gt)
     assert m["acc_gtlen"] == pytest.approx(100.0 * np.mean(want_gt % 2 == 0))
-    assert m["diag_acc_prior"] == 100.0
+    assert m["diag_acc_prior"] == 100.0 and m["diag_acc_other_labels"] == 100.0
     stops_post = torch.cat([st for _, st in post]).numpy()
     assert m["diag_acc_posterior"] == pytest.approx(100.0 * np.mean(stops_post % 2 == 0))
     assert m["diag_pred_len_posterior"] == pytest.approx(np.mean(stops_post - 5 + 1))

@@ -25,7 +25,9 @@ from reports.tables import SpecError, build_table, load_specs
 
 GOLDEN = Path(__file__).with_name("golden") / "reports"
 EVAL_SEEDS = (1, 2)
-BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5}
+BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5,
+        "acc_gtlen": 40.0, "diag_acc_prior": 70.0, "diag_acc_other_labels": 30.0, "diag_acc_posterior": 75.0,
+        "pred_len": 60.0, "gt_len": 66.0}
 METRICS = [*BASE, *(f"step{s}_{m}" for s in range(1, 6) for m in ("acc", "fid_tr", "fid_te", "div_w", "div"))]
 # (dataset, method, backbone, ablation, training seeds), in the order that gives each its group index `gi`:
 # 0-4 the Table-2 methods on synthetic, 5-12 the Table 5/6 ablations (RNN, then Transformer), 13-14 GRAB-like.
@@ -187,7 +189,7 @@ def _golden(name: str, text: str) -> None:
     assert text == path.read_text(), f"{name} differs from {path} (WAT_UPDATE_GOLDEN=1 rewrites it)"
 
 
-@pytest.mark.parametrize("name", ["table1", "table2", "table3", "table4", "table5", "table6"])
+@pytest.mark.parametrize("name", ["table1", "table2", "table3", "table4", "table5", "table6", "diagnostics"])
 def test_every_table_matches_its_golden_markdown_and_latex(store: tuple[str, pd.DataFrame], specs: dict,
                                                            name: str) -> None:
     _, runs = store

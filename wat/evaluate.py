@@ -22,7 +22,10 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
   stop"; both low means "does not perform the label".
 
 Diagnostics (``eval.diagnostics``; drawn from their own generators, so the metrics above do not change):
-``diag_acc_prior`` is ``acc`` over the samples drawn with the GT label only; ``diag_acc_posterior`` the
+``diag_acc_prior`` is ``acc`` over the samples drawn with the GT label only (the history's own action:
+continuing it is right), ``diag_acc_other_labels`` over the others (a transition is asked for: a method
+that continues the history whatever the label scores high on the first and near zero here);
+``diag_acc_posterior`` the
 same with the codes drawn from the method's posterior of the GT future
 (:meth:`wat.models.predictor.Predictor.sample_posterior`; methods without an encoder report none), and
 ``diag_pred_len_posterior`` their mean stopped length. Posterior high and prior low: the prior does not
@@ -175,8 +178,8 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     post_gen = torch.Generator(device=dev).manual_seed(seed + 7)  # the diagnostics' own streams
     post_stop_gen = torch.Generator().manual_seed(seed + 8)
     hits_gtlen: list[torch.Tensor] = []
-    diag: dict[str, list[torch.Tensor]] = {"diag_acc_prior": [], "diag_acc_posterior": [],
-                                           "diag_pred_len_posterior": []}
+    diag: dict[str, list[torch.Tensor]] = {"diag_acc_prior": [], "diag_acc_other_labels": [],
+                                           "diag_acc_posterior": [], "diag_pred_len_posterior": []}
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
         x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(device=dev, dtype=dtype)  # (b, t_his, D)
@@ -198,7 +201,10 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
             at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
             hits_gtlen.append(_classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
         if diagnostics:
-            diag["diag_acc_prior"].append(ok.view(b * n_act, k)[gt_rows.cpu()].float().flatten())
+            is_gt = torch.zeros(b * n_act, dtype=torch.bool)
+            is_gt[gt_rows.cpu()] = True
+            diag["diag_acc_prior"].append(ok.view(b * n_act, k)[is_gt].float().flatten())
+            diag["diag_acc_other_labels"].append(ok.view(b * n_act, k)[~is_gt].float().flatten())
             gt_labels = torch.tensor([ai for ai, _ in chunk], device=dev)
             y_post = model.sample_posterior(posterior_batch(x, gt_labels, gt_pad, gt_len, horizon, data_cfg), k,
                                             post_gen)
