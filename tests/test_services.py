@@ -130,8 +130,8 @@ def test_worker_killed_on_another_host_is_retried_from_its_checkpoint(services: 
         pytest.skip("unshare -u (a process with its own hostname) needs root")
     name, interval, grace = f"dead{uuid.uuid4().hex[:6]}", 1, 4
     spec = spec_file(tmp_path)
-    common = ["--n-trials=1", f"--heartbeat-interval={interval}", f"--grace-period={grace}", "trainer.epochs=40",
-              "trainer.epochs_fix=40"]
+    common = ["--n-trials=1", f"--heartbeat-interval={interval}", f"--grace-period={grace}", "trainer.epochs=24",
+              "trainer.epochs_fix=24"]
     doomed = sweep_cmd(spec, name, services.postgres, tmp_path / "hostA", data_dir, *common)
     a = subprocess.Popen(["unshare", "-u", "sh", "-c", 'hostname doomed-host && exec "$@"', "sh", *doomed],
                          env=env_for(services), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
