@@ -535,3 +535,19 @@ def test_posterior_samples_for_every_method_with_an_encoder(method: str, batch: 
     assert out.shape == (batch.size, 3, *batch.future.shape[1:]) and torch.isfinite(out).all()
     torch.testing.assert_close(out, again)
     assert not torch.allclose(out, prior)
+
+
+def test_actor_builds_at_actors_own_sizes(batch: MotionBatch) -> None:
+    """``method.model.d_model=256 n_layer=8 d_ff=1024`` (ACTOR's sizes, docs/baselines.md) trains a step and samples."""
+    cfg = compose_cfg(["method=actor", "method.model.d_model=256", "method.model.n_layer=8", "method.model.d_ff=1024"])
+    torch.manual_seed(0)
+    model = instantiate(cfg.method.model)
+    assert len(model.decoder.layers) == 8 and len(model.encoder.layers) == 8
+    assert model.decoder.layers[0].linear1.out_features == 1024 and model.d_model == 256
+    total, terms = model.loss(batch, torch.Generator().manual_seed(0))
+    total.backward()
+    assert torch.isfinite(total) and set(terms) == {"rec", "kl"}
+    model.eval()
+    with torch.no_grad():
+        out = model.sample(batch.history, batch.action, 2, 8, torch.Generator().manual_seed(0))
+    assert out.shape == (batch.size, 2, 8, batch.history.shape[2])
