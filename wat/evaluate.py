@@ -25,11 +25,10 @@ Diagnostics (``eval.diagnostics``; drawn from their own generators, so the metri
 ``diag_acc_prior`` is ``acc`` over the samples drawn with the GT label only (the history's own action:
 continuing it is right), ``diag_acc_other_labels`` over the others (a transition is asked for: a method
 that continues the history whatever the label scores high on the first and near zero here);
-``diag_acc_posterior`` the
-same with the codes drawn from the method's posterior of the GT future
-(:meth:`wat.models.predictor.Predictor.sample_posterior`; methods without an encoder report none), and
-``diag_pred_len_posterior`` their mean stopped length. Posterior high and prior low: the prior does not
-cover the codes the decoder learned on (the prior/posterior gap).
+``diag_acc_posterior`` the same with the codes drawn from the method's posterior of the GT future
+(:meth:`wat.models.predictor.Predictor.sample_posterior`: WAT, ACTOR, Act2Mot, DLow's VAE; methods
+without an encoder report none), and ``diag_pred_len_posterior`` their mean stopped length. Posterior
+high and prior low: the prior does not cover the codes the decoder learned on (the prior/posterior gap).
 
 Table 4 (``evaluate_chains``): sequences of ``chain_steps`` random labels per history; step ``s``
 conditions on the last ``t_his`` frames of step ``s - 1``'s prediction cut at its stop frame (step 1:
