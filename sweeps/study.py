@@ -177,13 +177,20 @@ def worker_id() -> str:
 
 
 def _alive(pid: int) -> bool:
+    """True if process ``pid`` runs; a zombie (dead, not yet reaped by its parent, e.g. a killed worker
+    whose coordinator is still joining another) counts as dead."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rpartition(")")[2].split()[0]
+    except (OSError, IndexError):  # no /proc (not Linux): signal 0 is all one can tell
+        return True
+    return state not in ("Z", "X")
 
 
 def has_heartbeat(storage: optuna.storages.BaseStorage) -> bool:

@@ -170,6 +170,22 @@ def test_racing_top_ups_run_exactly_the_budget(tmp_path: Path, monkeypatch: pyte
     assert top_up(study, 5, [], 3)["waiting"] == 0
 
 
+def test_a_killed_worker_not_yet_reaped_counts_as_dead() -> None:
+    """A worker killed while its coordinator joins another is a zombie until reaped: not alive for the reaper."""
+    from sweeps.study import _alive
+
+    p = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        assert _alive(p.pid)
+        p.kill()
+        deadline = time.time() + 10
+        while _alive(p.pid) and time.time() < deadline:  # the zombie exists until p.wait() below
+            time.sleep(0.05)
+        assert not _alive(p.pid)
+    finally:
+        p.wait()
+
+
 # --- end-to-end studies -----------------------------------------------------------------------------
 
 
