@@ -15,7 +15,6 @@ import logging
 import os
 import subprocess
 import sys
-import time
 import zipfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -192,6 +191,11 @@ def make_tags(cfg: DictConfig, chash: str, extra: Mapping[str, str] | None) -> d
             **{k: str(v) for k, v in (extra or {}).items()}}
 
 
+def run_name(tags: Mapping[str, str]) -> str:
+    """The MLflow display name of a run: ``dataset/method-backbone/ablation/seed<s>`` from its tags."""
+    return f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+
+
 def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_run_id: str | None,
                  killed_by: tuple[type[BaseException], ...], resume_run_id: str | None) -> Tracker:
     """The run's tracker: an MLflow run in ``tracking.uri`` (``tracking.enabled``), else a no-op one.
@@ -201,7 +205,7 @@ def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_ru
     tr = resolved["tracking"]
     if not tr["enabled"]:
         return NullTracker()
-    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    name = run_name(tags)
     return MLflowTracker(uri=tr["uri"], experiment=tr["experiment"], run_name=name, tags=tags,
                          parent_run_id=parent_run_id, killed_by=killed_by, resume_run_id=resume_run_id,
                          share=shares_files(tr, tr["uri"]))
@@ -556,7 +560,7 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
                  client.get_experiment(source[0].info.experiment_id).name, source[0].info.run_id, tr["experiment"],
                  run_id)
         return run_id
-    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    name = run_name(tags)
     run_id = client.create_run(exp_id, run_name=name, tags={**new_tags, "recorded_from": str(rdir),
                                                               "mlflow.runName": name}).info.run_id
     recorder = MLflowTracker.attach(client, run_id, resumed=False)
@@ -583,16 +587,11 @@ def cached_child(client: Any, exp_id: str, original: Any, parent: str, tags: Map
     Tagged ``cached=true`` and ``cached_from_run_id``, with the final metrics; no params, no files
     (they are the original's). ``reports`` and :func:`wat.tracking.finished_runs` skip such pointers.
     """
-    from mlflow.entities import Metric
-
-    name = f"{tags['dataset']}/{tags['method']}-{tags['backbone']}/{tags['ablation']}/seed{tags['seed']}"
+    name = run_name(tags)
     run_id = client.create_run(exp_id, run_name=name, tags={
         **tags, "mlflow.parentRunId": parent, "mlflow.runName": name, "cached": "true",
         "cached_from_run_id": original.info.run_id}).info.run_id
-    ts = int(time.time() * 1000)
-    items = [Metric(k, float(v), ts, 0) for k, v in metrics.items()]
-    for i in range(0, len(items), 1000):
-        client.log_batch(run_id, metrics=items[i : i + 1000])
+    MLflowTracker.attach(client, run_id, resumed=False).log_metrics(metrics, step=0)
     client.set_terminated(run_id, status="FINISHED")
     log.info("config %s already finished as MLflow run %s: listed under parent %s as run %s (tag cached)",
              tags["config_hash"], original.info.run_id, parent, run_id)
