@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -62,16 +63,53 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
     if scale not in plan["scales"]:
         raise SpecError(f"unknown scale {scale!r}; reports/reproduce.yaml defines {list(plan['scales'])}")
     sc = plan["scales"][scale]
-    groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, plan["tables"]))
+    groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, scale_tables(plan, scale)))
     return [Job(dict(g), int(seed)) for seed in sc["seeds"] for g in groups]
 
 
-def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[str, str]:
-    """Run every job in order under one MLflow parent run; returns ``(tracking URI, parent run id)``."""
+def scale_tables(plan: Mapping[str, Any], scale: str) -> list[str]:
+    """The tables a scale's runs fill: its own ``tables`` list, else the plan's."""
+    return list(plan["scales"][scale].get("tables", plan["tables"]))
+
+
+def run_job(job: Job, base: Sequence[str], experiment: str, parent: str, threads: int | None) -> Job:
+    """Train and evaluate one job (``wat.run.execute``) under ``parent``; returns it with its outcome set.
+
+    A failure is recorded in ``job.status`` (one failing run must not stop the others). ``threads`` sets
+    torch's intra-op threads (the parallel workers of ``--jobs`` share the cores); None leaves them.
+    """
+    from wat.config import compose_config
+    from wat.run import execute as execute_run
+
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    job.overrides = [f"{k}={v}" for k, v in job.select.items()] + [f"seed={job.seed}",
+                                                                  f"tracking.experiment={experiment}", *base]
+    start = time.time()
+    try:
+        job.run_id = execute_run(compose_config(job.overrides), tags={"overrides": " ".join(job.overrides)},
+                                 parent_run_id=parent).run_id
+        job.status = "finished"
+    except Exception as exc:
+        job.status = f"failed: {type(exc).__name__}: {exc}"
+    job.seconds = time.time() - start
+    return job
+
+
+def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str, n_jobs: int = 1) -> tuple[str, str]:
+    """Run every job under one MLflow parent run; returns ``(tracking URI, parent run id)``.
+
+    ``n_jobs > 1`` runs that many jobs at once in joblib worker processes, each with
+    ``cores // n_jobs`` torch threads (the small models of the embedded presets use two cores poorly:
+    two one-thread jobs train more per second than one two-thread job, ``docs/performance.md``). The
+    shared files (dataset, classifier, sqlite store) are created under file locks. Jobs are started in
+    order; ``jobs`` is updated in place.
+    """
     from omegaconf import OmegaConf
 
     from wat.config import compose_config
-    from wat.run import execute as execute_run
     from wat.tracking import experiment_id, mlflow_client, tracking_uri
 
     probe = compose_config([*base, f"tracking.experiment={experiment}"])
@@ -81,25 +119,30 @@ def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str) -> tuple[
     parent = client.create_run(experiment_id(client, experiment), run_name=f"reproduce {experiment}",
                                tags={"kind": "reproduce", "overrides": " ".join(base)[:5000]}).info.run_id
     t0, trained, status = time.time(), [], None
+    threads = max(1, (os.cpu_count() or 1) // n_jobs) if n_jobs > 1 else None
+
+    def done(i: int, job: Job) -> None:
+        if job.seconds > 1.0:
+            trained.append(job.seconds)
+        left = len(jobs) - i - 1
+        eta = (sum(trained) / len(trained) * left / n_jobs) if trained else 0.0
+        log.info("[%d/%d] %s: %s in %.0f s (elapsed %.1f min, ETA %.1f min)", i + 1, len(jobs), job.describe(),
+                 job.status, job.seconds, (time.time() - t0) / 60, eta / 60)
+
     try:
-        for i, job in enumerate(jobs):
-            ov = [f"{k}={v}" for k, v in job.select.items()] + [f"seed={job.seed}", f"tracking.experiment={experiment}",
-                                                                *base]
-            job.overrides = ov
-            start = time.time()
-            try:
-                job.run_id = execute_run(compose_config(ov), tags={"overrides": " ".join(ov)},
-                                         parent_run_id=parent).run_id
-                job.status = "finished"
-            except Exception as exc:  # one failing run must not stop the others
-                job.status = f"failed: {type(exc).__name__}: {exc}"
-            job.seconds = time.time() - start
-            if job.seconds > 1.0:
-                trained.append(job.seconds)
-            left = len(jobs) - i - 1
-            eta = (sum(trained) / len(trained) * left) if trained else 0.0
-            log.info("[%d/%d] %s: %s in %.0f s (elapsed %.1f min, ETA %.1f min)", i + 1, len(jobs), job.describe(),
-                     job.status, job.seconds, (time.time() - t0) / 60, eta / 60)
+        if n_jobs > 1:
+            from joblib import Parallel, delayed
+
+            results = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
+                delayed(run_job)(job, base, experiment, parent, threads) for job in jobs)
+            by_key = {(j.describe(), j.seed): j for j in jobs}
+            for n, res in enumerate(results):  # workers return copies: copy the outcome back
+                job = by_key[(res.describe(), res.seed)]
+                job.run_id, job.status, job.seconds, job.overrides = res.run_id, res.status, res.seconds, res.overrides
+                done(n, job)
+        else:
+            for i, job in enumerate(jobs):
+                done(i, run_job(job, base, experiment, parent, None))
     except KeyboardInterrupt:
         status = "KILLED"
         raise
@@ -116,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="reports_out", help="output folder of the tables and figures")
     p.add_argument("--over", choices=OVER, default="eval", help="what the ± is over (see reports.build)")
     p.add_argument("--dry-run", action="store_true", help="print the runs that would be made and stop")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="runs trained at once (default: the scale's `jobs`, else 1), each on cores // jobs threads")
     p.add_argument("overrides", nargs="*", help="Hydra overrides applied to every run")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
@@ -139,23 +184,34 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         with sigterm_as_interrupt():  # a killed reproduction ends its runs and its parent KILLED
-            uri, _ = execute(jobs, base, experiment)
+            uri, _ = execute(jobs, base, experiment, max(1, int(args.jobs or sc.get("jobs", 1))))
     except KeyboardInterrupt:
         log.error("interrupted: the same command resumes (finished runs are kept, the interrupted one resumes)")
         return 130
+    out = Path(args.out)
+    if sc.get("report") == "curves":  # learning curves: no test metrics, so no tables
+        from reports.curves import main as curves_main
+
+        code = curves_main(["--tracking-uri", uri, "--experiment", experiment, "--out", str(out)])
+        return finish(jobs, out, args.scale, start) or code
     runs, dropped = one_per_seed(load_runs(uri, experiment))
     for line in dropped:
         log.warning("%s", line)
-    tables = build_all(specs, runs, sc["datasets"], args.over, 0, plan["tables"])
+    tables = build_all(specs, runs, sc["datasets"], args.over, 0, scale_tables(plan, args.scale))
     from reports.figures import draw_all
 
-    out = Path(args.out)
     write_outputs(tables, specs, args.over, out, missing_commands(tables, runs),
                   lambda folder: draw_all(runs, uri, specs, folder, sc["datasets"]))
+    return finish(jobs, out, args.scale, start)
+
+
+def finish(jobs: Sequence[Job], out: Path, scale: str, start: float) -> int:
+    """Write ``timings.csv`` (seconds per run) into ``out``, log the summary; 1 if a run did not finish."""
+    out.mkdir(parents=True, exist_ok=True)
     pd.DataFrame([{"run": j.describe(), "status": j.status, "seconds": round(j.seconds, 1), "run_id": j.run_id}
                   for j in jobs]).to_csv(out / "timings.csv", index=False)
     failed = [j for j in jobs if not j.status.startswith("finished")]
-    log.info("reproduce %s: %d runs, %d not finished, %.1f min in all; tables and figures in %s", args.scale,
+    log.info("reproduce %s: %d runs, %d not finished, %.1f min in all; results in %s", scale,
              len(jobs), len(failed), (time.time() - start) / 60, out)
     for j in failed:
         log.error("%s: %s", j.describe(), j.status)

@@ -2,9 +2,20 @@
 # reports/tables.yaml on the scale's datasets), then every table and figure.
 tables: [table1, table2, table3, table4, table5, table6]
 experiment: "reproduce-{scale}"   # MLflow experiment of the scale's runs (kept apart from ad-hoc runs)
-# Every scale trains on the whole training split (dataset.val=null), as the paper's tables do: nothing
-# is selected here, so no validation split is held out.
+# Every table scale trains on the whole training split (dataset.val=null), as the paper's tables do:
+# nothing is selected there, so no validation split is held out. A scale may name its own `tables`
+# (the rows it trains), `jobs` (runs at once, each on cores // jobs threads; --jobs overrides) and
+# `report: curves` (python -m reports.curves instead of the tables).
 scales:
+  curves:
+    description: "learning curves (docs/convergence.md): the rows of Table 2 trained 100 epochs at constant lr with the validation split held out, the validation protocol every 10 epochs"
+    datasets: [synthetic]
+    tables: [table2]
+    seeds: [0]
+    jobs: 2
+    report: curves
+    overrides: [trainer.epochs=100, trainer.epochs_fix=100, trainer.val_every=10, eval.curve.every=10,
+                eval.test=false, trainer.progress=false]
   smoke:
     description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol"
     datasets: [synthetic]

@@ -16,7 +16,7 @@ import os
 import subprocess
 import sys
 import zipfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -330,17 +330,20 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         meta["mlflow_run_id"] = tracker.run_id  # kept with every checkpoint
         tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+        # before training: the learning curves' probe evaluates with them while the model trains
+        classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
+                                          eval_cfg["fid_mode"] == "standard", tracker, trainer.device,
+                                          file_share(resolved["tracking"], paths["output_dir"]))
+        stop_fn = method_stop(cfg, data)
         if evaluate_only:  # +checkpoint=...: the weights of a file, no training
             load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype, trainer.device)
             rdir.mkdir(parents=True, exist_ok=True)
             fit = {"final": {}}
         else:
+            every = int(eval_cfg["curve"]["every"]) if data.val is not None else 0
+            probe = curve_probe(data, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn) if every else None
             fit = trainer.fit(model, data.sampler, seed=int(cfg.seed), run_dir=rdir, tracker=tracker, meta=meta,
-                              val_sampler=data.val_sampler, callbacks=callbacks)
-        classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
-                                          eval_cfg["fid_mode"] == "standard", tracker, trainer.device,
-                                          file_share(resolved["tracking"], paths["output_dir"]))
-        stop_fn = method_stop(cfg, data)
+                              val_sampler=data.val_sampler, callbacks=callbacks, probe=probe, probe_every=every)
         scores: dict[str, float] = {}
         if eval_cfg["validation"] and data.val is not None:  # the selection metrics (sweep objectives)
             on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
@@ -408,6 +411,31 @@ def summary(record: RunRecord, n_seeds: int) -> str:
 def method_stop(cfg: DictConfig, data: RunData) -> Any:
     """The method's own stop strategy built on the training data (``method.stop``), or None (eq. 8)."""
     return None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
+
+
+CURVE_METRICS = ("acc", "acc_gtlen", "fid_tr", "fid_te", "div", "div_w", "pred_len", "stopped", "gt_len")
+
+
+def curve_probe(data: RunData, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any], dtype: torch.dtype,
+                classifier: EvalClassifier, stop_fn: Any) -> Callable[[Predictor], dict[str, float]]:
+    """The learning curves' probe: the evaluation protocol on the validation split, at ``eval.curve``'s sizes.
+
+    The protocol of :func:`wat.evaluate.evaluate` (same stop criterion and classifier) with
+    ``histories_per_action``, ``k`` and ``seeds`` from ``eval.curve``, no Table-4 chains and no
+    diagnostics; ``fid_te`` is the distance to the validation split (:func:`with_reference`). Nothing of
+    the test split is read. Its metrics are ``curve_<name>`` for the names of :data:`CURVE_METRICS`.
+    """
+    if data.val is None:
+        raise ValueError("the learning curves need a validation split (dataset.val)")
+    small = {**eval_cfg, **{k: eval_cfg["curve"][k] for k in ("histories_per_action", "k", "seeds")},
+             "chain_steps": 0, "diagnostics": False}
+    on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
+
+    def probe(model: Predictor) -> dict[str, float]:
+        scores = evaluate(model, data.val, small, data_cfg, dtype, on_val, stop_fn)[0]
+        return {f"curve_{m}": scores[m] for m in CURVE_METRICS if m in scores}
+
+    return probe
 
 
 def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, Any], dtype: torch.dtype,
@@ -619,9 +647,25 @@ def check_eval(eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any] | None =
     for field in ("validation", "test", "diagnostics"):
         if not isinstance(eval_cfg.get(field), bool):
             raise DataError(f"eval.{field} must be true or false, got {eval_cfg.get(field)!r}")
-    if data_cfg is not None and not eval_cfg["test"] and not (eval_cfg["validation"] and data_cfg.get("val")):
-        raise DataError("eval.test=false evaluates only the validation split: set eval.validation=true (and a "
-                        "dataset.val split), or eval.test=true")
+    curve = eval_cfg.get("curve")
+    if not isinstance(curve, Mapping):
+        raise DataError(f"eval.curve must be a mapping {{every, histories_per_action, k, seeds}}, got {curve!r}")
+    for field, low in {"every": 0, "histories_per_action": 1, "k": 2}.items():
+        v = curve.get(field)
+        if not isinstance(v, int) or isinstance(v, bool) or v < low:
+            raise DataError(f"eval.curve.{field} must be an integer >= {low}, got {v!r}")
+    seeds = curve.get("seeds")
+    if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
+        raise DataError(f"eval.curve.seeds must be a non-empty list of integers, got {seeds!r}")
+    if data_cfg is None:
+        return
+    has_val = bool(data_cfg.get("val"))
+    if curve["every"] and not has_val:
+        raise DataError("eval.curve.every > 0 evaluates the validation split during training: it needs a dataset.val "
+                        "split (not dataset.val=null), or set eval.curve.every=0")
+    if not eval_cfg["test"] and not ((eval_cfg["validation"] or curve["every"]) and has_val):
+        raise DataError("eval.test=false evaluates only the validation split: set eval.validation=true or "
+                        "eval.curve.every > 0 (and a dataset.val split), or eval.test=true")
 
 
 def check_mandatory(cfg: DictConfig) -> None:

@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 CHECKPOINT = "last.pt"
 """File name of a run's checkpoint in its run directory (and of its MLflow artifact)."""
 EpochCallback = Callable[[int, Mapping[str, float]], None]
+# a validation protocol run during training (learning curves): the model in, its metrics out
+Probe = Callable[[Predictor], Mapping[str, float]]
 
 
 class NonFiniteLossError(RuntimeError):
@@ -281,7 +283,8 @@ class Trainer:
 
     def fit(self, model: Predictor, sampler: TrainingSampler, *, seed: int, run_dir: Path, tracker: Tracker,
             meta: Mapping[str, Any], val_sampler: TrainingSampler | None = None,
-            callbacks: list[EpochCallback] | None = None) -> dict[str, Any]:
+            callbacks: list[EpochCallback] | None = None, probe: Probe | None = None,
+            probe_every: int = 0) -> dict[str, Any]:
         """Train (resuming from ``run_dir/last.pt`` if present) and return a summary.
 
         Args:
@@ -293,6 +296,10 @@ class Trainer:
             meta: stored in every checkpoint (resolved config, config hash, data statistics, git SHA).
             val_sampler: batches of the validation loss (None disables it).
             callbacks: called after every epoch with ``(epoch, metrics)`` (e.g. an Optuna pruner).
+            probe: the learning curves' validation protocol (:func:`wat.run.curve_probe`): called with the
+                model every ``probe_every`` epochs and after the last one; its metrics join the epoch's. It
+                draws from its own generators, so the training trajectory is the same with or without it.
+            probe_every: the probe's period in epochs (0 disables it).
 
         Returns:
             ``{"epochs": ..., "history": [...], "final": {...}, "resumed_from": epoch or None}``.
@@ -325,6 +332,13 @@ class Trainer:
             sched.step()
             if val_sampler is not None and self.val_every and (epoch + 1) % self.val_every == 0:
                 metrics.update(self.validate(model, val_sampler, seed))
+            if probe is not None and probe_every and ((epoch + 1) % probe_every == 0 or epoch + 1 == self.epochs):
+                t_probe = time.perf_counter()
+                metrics.update(probe(model))
+                model.train()
+                log.info("epoch %d/%d validation curve: %s (%.1f s)", epoch + 1, self.epochs,
+                         ", ".join(f"{k[6:]} {v:.3g}" for k, v in metrics.items() if k.startswith("curve_")),
+                         time.perf_counter() - t_probe)
             history.append({"epoch": epoch, **metrics})
             unlogged.append((epoch, metrics))
             if (epoch + 1) % self.checkpoint_every == 0 or epoch + 1 == self.epochs:

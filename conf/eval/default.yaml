@@ -18,3 +18,7 @@ validation: false
 # evaluate the test split at the end; a sweep runs its trials with false and tests only the trials it
 # selects, from their checkpoints
 test: true
+# learning curves (docs/convergence.md): every `every` epochs (0 = off) and after the last one, this
+# protocol shrunk to these sizes runs on the validation split while the model trains (metrics curve_*
+# at that epoch, no chains, no diagnostics; python -m reports.curves draws them)
+curve: {every: 0, histories_per_action: 4, k: 5, seeds: [26]}

@@ -1,0 +1,15 @@
+# `python -m reports.curves`: learning curves from the runs' logged history (docs/convergence.md).
+# Panels of the figure, in order: the metric logged per epoch -> its axis label. val_* come from the
+# trainer's validation loss (trainer.val_every), curve_* from the validation protocol (eval.curve.every).
+metrics:
+  val_loss: "validation loss"
+  curve_acc: "Acc ↑ (validation)"
+  curve_fid_tr: "FID_tr ↓ (validation)"
+  curve_div_w: "Div_w ↑ (validation)"
+  curve_pred_len: "predicted length (validation)"
+# The plateau rule: a metric has plateaued at the first evaluated epoch from which every later value
+# (that one included) stays within `tol` of the best value of the whole curve (`relative`: tol × |best|).
+# A method's chosen epochs are the largest plateau epoch of these metrics (the mean over its seeds).
+plateau:
+  curve_acc: {tol: 3.0, better: higher}
+  val_loss: {tol: 0.05, better: lower, relative: true}

@@ -1,0 +1,121 @@
+"""Learning curves: the validation protocol during training, the plateau rule, ``python -m reports.curves``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import FAST, compose_cfg, resolved
+
+from reports.curves import load_spec, main, plateau_epoch
+from wat.errors import DataError
+
+
+def test_plateau_epoch_by_hand() -> None:
+    # best 59, band [56, 59]: 50 (epoch 20) is the last value outside it, so the plateau starts at 30
+    assert plateau_epoch([10, 20, 30, 40, 50], [20, 50, 58, 57, 59], tol=3.0, higher=True) == 30
+    # a dip back out of the band moves the plateau past it
+    assert plateau_epoch([10, 20, 30, 40, 50], [20, 58, 59, 55, 58], tol=3.0, higher=True) == 50
+    # relative, lower is better: best 4.0, band <= 4.2; 5.0 (epoch 20) is the last outside
+    assert plateau_epoch([10, 20, 30, 40, 50], [10, 5.0, 4.1, 4.0, 4.05], tol=0.05, higher=False,
+                         relative=True) == 30
+    # still improving: only the last value is within the band
+    assert plateau_epoch([10, 20, 30, 40], [1, 2, 3, 4], tol=0.5, higher=True) == 40
+    # worse again at the end: not a plateau, the last epoch
+    assert plateau_epoch([10, 20, 30], [1.0, 3.0, 1.0], tol=0.5, higher=True) == 30
+    # flat from the start
+    assert plateau_epoch([5, 10], [7.0, 7.0], tol=0.0, higher=False) == 5
+    # NaN (an epoch without the metric) is skipped
+    assert plateau_epoch([10, 20, 30], [1.0, float("nan"), 1.0], tol=0.1, higher=True) == 10
+    with pytest.raises(ValueError, match="non-empty"):
+        plateau_epoch([], [], tol=1.0, higher=True)
+    with pytest.raises(ValueError, match="no finite"):
+        plateau_epoch([1], [float("nan")], tol=1.0, higher=True)
+
+
+def test_shipped_rules_name_logged_metrics() -> None:
+    spec = load_spec()
+    assert set(spec["plateau"]) <= set(spec["metrics"])
+    for rule in spec["plateau"].values():
+        assert rule["better"] in ("higher", "lower") and float(rule["tol"]) >= 0
+
+
+def _curve_cfg(tmp_path: Path, every: int, out: str) -> object:
+    return compose_cfg([f"paths.output_dir={tmp_path / out}", f"paths.data_dir={tmp_path / 'data'}", *FAST,
+                        f"tracking.uri=sqlite:///{tmp_path / 'mlflow.db'}", f"tracking.experiment=curves-{out}",
+                        "trainer.epochs=3", "trainer.epochs_fix=3", "trainer.val_every=1",
+                        f"eval.curve.every={every}", "eval.curve.histories_per_action=1", "eval.curve.k=2"])
+
+
+@pytest.fixture(scope="module")
+def curve_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, dict]:
+    from wat.run import execute
+
+    tmp = tmp_path_factory.mktemp("curves")
+    with_probe = execute(_curve_cfg(tmp, 2, "a"))
+    without = execute(_curve_cfg(tmp, 0, "b"))
+    return tmp, with_probe, without
+
+
+def test_probe_leaves_the_training_trajectory_unchanged(curve_runs: tuple) -> None:
+    import torch
+
+    _, a, b = curve_runs
+    ha = torch.load(a.run_dir / "last.pt", weights_only=False)["history"]
+    hb = torch.load(b.run_dir / "last.pt", weights_only=False)["history"]
+    assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]  # bit-identical
+    assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
+    # probed at epoch 2 (every 2) and at the last epoch (3), not at epoch 1
+    probed = [h["epoch"] + 1 for h in ha if "curve_acc" in h]
+    assert probed == [2, 3]
+    assert not any(k.startswith("curve_") for h in hb for k in h)
+    for h in ha:
+        if "curve_acc" in h:
+            assert 0.0 <= h["curve_acc"] <= 100.0 and h["curve_pred_len"] > 0 and math.isfinite(h["curve_fid_tr"])
+    # the test metrics come from the same model either way
+    assert a.metrics["acc"] == b.metrics["acc"]
+
+
+def test_curves_cli_writes_the_figure_table_and_values(curve_runs: tuple, capsys: pytest.CaptureFixture) -> None:
+    import pandas as pd
+
+    tmp, a, _ = curve_runs
+    out = tmp / "report"
+    store = f"sqlite:///{tmp / 'mlflow.db'}"
+    assert main(["--tracking-uri", store, "--experiment", "curves-a", "--out", str(out)]) == 0
+    values = pd.read_csv(out / "curves.csv")
+    acc = values[(values["metric"] == "curve_acc") & (values["run_id"] == a.run_id)].sort_values("epoch")
+    assert acc["epoch"].tolist() == [2, 3]  # 1-based epochs; the final evaluation (step = epochs) is not a point
+    hist = {h["epoch"] + 1: h for h in __import__("torch").load(a.run_dir / "last.pt", weights_only=False)["history"]}
+    assert np.allclose(acc["value"], [hist[2]["curve_acc"], hist[3]["curve_acc"]])
+    assert (out / "convergence.png").stat().st_size > 0 and (out / "convergence.pdf").exists()
+    table = (out / "convergence.md").read_text()
+    assert "Ours (RNN)" in table and "chosen epochs" in table
+    row = next(line for line in table.splitlines() if line.startswith("| Ours (RNN)"))
+    chosen = int(row.split("|")[table.splitlines()[0].split("|").index(" chosen epochs ")].strip())
+    assert chosen in (1, 2, 3)
+
+
+def test_curves_cli_without_curves_is_one_line(tmp_path: Path, curve_runs: tuple,
+                                                capsys: pytest.CaptureFixture) -> None:
+    tmp, _, _ = curve_runs
+    assert main(["--tracking-uri", f"sqlite:///{tmp / 'mlflow.db'}", "--experiment", "nope", "--out",
+                 str(tmp_path / "r")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "\n" not in err and "nope" in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_curves_need_a_validation_split(tmp_path: Path) -> None:
+    from wat.run import check_eval
+
+    cfg = compose_cfg([*FAST, "eval.curve.every=5", "dataset.val=null"])
+    with pytest.raises(DataError, match=r"eval.curve.every > 0 .* dataset.val"):
+        check_eval(resolved(cfg, "eval"), resolved(cfg, "dataset"))
+    ok = compose_cfg([*FAST, "eval.curve.every=5", "eval.test=false"])  # curves alone are an evaluation
+    check_eval(resolved(ok, "eval"), resolved(ok, "dataset"))
+    bad = compose_cfg([*FAST, "eval.curve.k=1"])
+    with pytest.raises(DataError, match=r"eval.curve.k must be an integer >= 2"):
+        check_eval(resolved(bad, "eval"), resolved(bad, "dataset"))
