@@ -81,10 +81,16 @@ def run_job(job: Job, base: Sequence[str], experiment: str, parent: str, threads
     from wat.config import compose_config
     from wat.run import execute as execute_run
 
-    if threads:
+    if threads:  # a --jobs worker process: its own threads, and its log lines say which run they are from
         import torch
 
         torch.set_num_threads(threads)
+        root = logging.getLogger()
+        if not root.handlers:
+            root.addHandler(logging.StreamHandler())
+            root.setLevel(logging.INFO)
+        for h in root.handlers:
+            h.setFormatter(logging.Formatter(f"[{job.describe()}] %(message)s"))
     job.overrides = [f"{k}={v}" for k, v in job.select.items()] + [f"seed={job.seed}",
                                                                   f"tracking.experiment={experiment}", *base]
     start = time.time()

@@ -119,3 +119,80 @@ def test_curves_need_a_validation_split(tmp_path: Path) -> None:
     bad = compose_cfg([*FAST, "eval.curve.k=1"])
     with pytest.raises(DataError, match=r"eval.curve.k must be an integer >= 2"):
         check_eval(resolved(bad, "eval"), resolved(bad, "dataset"))
+
+
+def _runs(rows: list[tuple[str, str, str, int, dict]]) -> object:
+    import pandas as pd
+
+    return pd.DataFrame([{"tags.dataset": "synthetic", "tags.method": m, "tags.backbone": bb, "tags.ablation": ab,
+                          "tags.seed": str(s), **{f"metrics.{k}": v for k, v in vals.items()}}
+                         for m, bb, ab, s, vals in rows])
+
+
+def test_claims_verdicts_by_hand() -> None:
+    from reports.claims import check_claims
+
+    runs = _runs([
+        ("wat", "rnn", "both", 0, {"acc": 60.0, "acc_std": 1.0, "div": 1.0, "step1_acc": 60.0, "step5_acc": 55.0}),
+        ("wat", "rnn", "both", 1, {"acc": 50.0, "acc_std": 3.0, "div": 1.2, "step1_acc": 60.0, "step5_acc": 45.0}),
+        ("dlow", "rnn", "both", 0, {"acc": 40.0}), ("dlow", "rnn", "both", 1, {"acc": 45.0}),  # below in both seeds
+        ("actor", "rnn", "both", 0, {"acc": 65.0}), ("actor", "rnn", "both", 1, {"acc": 40.0}),  # above in seed 0
+        ("act2mot", "rnn", "both", 0, {"acc": 70.0}), ("act2mot", "rnn", "both", 1, {"acc": 51.0}),  # never below
+        ("wat", "transformer", "no_weakly_sup", 0, {"div": 0.4}), ("wat", "transformer", "no_weakly_sup", 1,
+                                                                   {"div": 0.7}),
+        ("wat", "transformer", "both", 0, {"div": 1.0}), ("wat", "transformer", "both", 1, {"div": 1.0}),
+    ])
+    ours = {"method": "wat", "backbone": "rnn", "ablation": "both"}
+    claims = [
+        {"id": "beats", "source": "s", "metric": "acc", "relation": ">", "a": ours,
+         "b": [{"method": "dlow"}, {"method": "actor"}, {"method": "act2mot"}, {"method": "missing"}]},
+        {"id": "collapse", "source": "s", "metric": "div", "relation": "<", "factor": 0.5,
+         "a": {"method": "wat", "backbone": "transformer", "ablation": "no_weakly_sup"},
+         "b": [{"method": "wat", "backbone": "transformer", "ablation": "both"}]},
+        {"id": "stable", "source": "s", "metric": "step5_acc", "metric_b": "step1_acc", "relation": "~", "tol": 10.0,
+         "a": ours, "b": [ours]},
+    ]
+    t = check_claims(runs, claims)
+    verdicts = dict(zip(t["b"], t["verdict"], strict=True))
+    assert verdicts["acc of dlow"] == "holds"
+    assert verdicts["acc of actor"] == "mixed"
+    assert verdicts["acc of act2mot"] == "does not hold"
+    assert verdicts["acc of missing"] == "no runs"
+    row = t[t["b"] == "acc of dlow"].iloc[0]
+    assert row["a value"] == "55 ± 5" and row["b value"] == "42.5 ± 2.5" and row["a eval std"] == 2.0
+    assert row["difference"] == 12.5 and row["seeds satisfied"] == 2
+    # 0.4 < 0.5 * 1.0 holds in seed 0, 0.7 < 0.5 fails in seed 1
+    assert t[t["claim"] == "collapse"].iloc[0]["verdict"] == "mixed"
+    # |55 - 60| <= 10 in seed 0, |45 - 60| > 10 in seed 1
+    stable = t[t["claim"] == "stable"].iloc[0]
+    assert stable["verdict"] == "mixed" and stable["seeds satisfied"] == 1
+
+
+def test_shipped_claims_parse_and_name_table_groups() -> None:
+    from reports.claims import load_claims
+    from reports.tables import load_specs
+
+    claims = load_claims()
+    ablations = {e["select"]["ablation"] for key in ("ablations5", "ablations6") for e in load_specs()[key].values()}
+    assert len(claims) >= 8
+    for c in claims:
+        for sel in [c["a"], *c["b"]]:
+            assert sel.get("ablation") in ablations, c["id"]
+
+
+def test_probe_draws_a_fixed_k_methods_own_number_of_samples(monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    import wat.run as run_mod
+
+    seen = []
+    monkeypatch.setattr(run_mod, "with_reference", lambda c, d, n: c)
+    monkeypatch.setattr(run_mod, "evaluate", lambda m, d, e, dc, dt, c, s: (seen.append(e) or ({"acc": 1.0}, {})))
+    eval_cfg = {"k": 10, "seeds": [1, 2], "histories_per_action": 12, "chain_steps": 5, "diagnostics": True,
+                "curve": {"every": 5, "histories_per_action": 3, "k": 4, "seeds": [26]}}
+    probe = run_mod.curve_probe(SimpleNamespace(val=object()), eval_cfg, {"max_len": 120}, None, object(), None)
+    assert probe(SimpleNamespace(fixed_k=None)) == {"curve_acc": 1.0}
+    probe(SimpleNamespace(fixed_k=10))  # DLow's mapping network draws exactly its k codes
+    assert [e["k"] for e in seen] == [4, 10]
+    assert all(e["histories_per_action"] == 3 and e["seeds"] == [26] and e["chain_steps"] == 0
+               and e["diagnostics"] is False for e in seen)

@@ -140,9 +140,16 @@ def train_classifier(model: ActionClassifier, sample_batch: BatchSampler, *, epo
     return losses
 
 
+CLASSIFIER_VERSION = 2
+"""Part of the cache key: bump it whenever a code change alters the trained classifier, so that no
+classifier trained by older code is reused from a cache (docs/convergence.md: the numbers that
+changed between README versions)."""
+
+
 def fingerprint(train: MotionDataset, test: MotionDataset, settings: Mapping[str, Any]) -> str:
-    """Hash of both split files' bytes and the classifier settings."""
-    h = hashlib.sha256(json.dumps(dict(settings), sort_keys=True, default=str).encode())
+    """Hash of both split files' bytes, the classifier settings and :data:`CLASSIFIER_VERSION`."""
+    h = hashlib.sha256(json.dumps({**dict(settings), "code_version": CLASSIFIER_VERSION}, sort_keys=True,
+                                  default=str).encode())
     for p in (train.path, test.path):
         h.update(p.read_bytes())
     return h.hexdigest()[:12]

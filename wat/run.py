@@ -421,7 +421,8 @@ def curve_probe(data: RunData, eval_cfg: Mapping[str, Any], data_cfg: Mapping[st
     """The learning curves' probe: the evaluation protocol on the validation split, at ``eval.curve``'s sizes.
 
     The protocol of :func:`wat.evaluate.evaluate` (same stop criterion and classifier) with
-    ``histories_per_action``, ``k`` and ``seeds`` from ``eval.curve``, no Table-4 chains and no
+    ``histories_per_action``, ``k`` (a method with a fixed number of samples, DLow's mapping, draws its
+    own) and ``seeds`` from ``eval.curve``, no Table-4 chains and no
     diagnostics; ``fid_te`` is the distance to the validation split (:func:`with_reference`). Nothing of
     the test split is read. Its metrics are ``curve_<name>`` for the names of :data:`CURVE_METRICS`.
     """
@@ -432,7 +433,8 @@ def curve_probe(data: RunData, eval_cfg: Mapping[str, Any], data_cfg: Mapping[st
     on_val = with_reference(classifier, data.val, int(data_cfg["max_len"]))
 
     def probe(model: Predictor) -> dict[str, float]:
-        scores = evaluate(model, data.val, small, data_cfg, dtype, on_val, stop_fn)[0]
+        sized = {**small, "k": model.fixed_k or small["k"]}  # DLow's mapping draws exactly its own k
+        scores = evaluate(model, data.val, sized, data_cfg, dtype, on_val, stop_fn)[0]
         return {f"curve_{m}": scores[m] for m in CURVE_METRICS if m in scores}
 
     return probe

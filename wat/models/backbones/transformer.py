@@ -168,6 +168,7 @@ class TransformerBackbone(nn.Module):
         d_ff: int,
         dropout: float,
         max_len: int,
+        output: str = "pose",
     ) -> None:
         """Build the backbone.
 
@@ -181,11 +182,17 @@ class TransformerBackbone(nn.Module):
             d_ff: feed-forward width (official 1024).
             dropout: dropout of the encoder layers and of the positional encoding (official 0.1).
             max_len: longest frame sequence (``N + H``) the positional encoding supports.
+            output: what the decoder's last Linear gives per future frame: ``pose`` (official draft: the
+                pose minus ``x_N``) or ``velocity`` (the change from the previous frame, summed from ``x_N``
+                along time: ``y_t = x_N + sum_{s<=t} v_s``; docs/convergence.md).
 
         Raises:
             ValueError: if ``nz != d_model``.
         """
         super().__init__()
+        if output not in ("pose", "velocity"):
+            raise ValueError(f"output must be 'pose' or 'velocity', got {output!r}")
+        self.output = output
         if nz != d_model:
             raise ValueError(
                 f"TransformerBackbone needs nz == d_model (z is a condition token), got {nz} != {d_model}"
@@ -205,6 +212,9 @@ class TransformerBackbone(nn.Module):
         self.dec_cond = nn.ModuleList(nn.Linear(d_model, d_model) for _ in range(n_layer))
         self.dec_layers = nn.ModuleList(sizes.layer() for _ in range(n_layer))
         self.dec_out = nn.Linear(d_model, n_features)
+        if output == "velocity":  # start from the static future x_N: a random init summed over H frames drifts far
+            nn.init.zeros_(self.dec_out.weight)
+            nn.init.zeros_(self.dec_out.bias)
 
     def posterior(
         self, history: Tensor, future: Tensor, end_index: Tensor, mask: Tensor, action: Tensor
@@ -243,4 +253,7 @@ class TransformerBackbone(nn.Module):
         for lin, layer in zip(self.dec_cond, self.dec_layers, strict=True):
             seq = torch.cat([lin(cond), h], dim=1)  # (B, n_cond + N + H, d)
             h = layer(seq, src_mask=attn_mask)[:, n_cond:]  # (B, N + H, d)
-        return self.dec_out(h[:, -horizon:]) + history[:, -1:]  # (B, H, D)
+        out = self.dec_out(h[:, -horizon:])  # (B, H, D)
+        if self.output == "velocity":
+            out = out.cumsum(dim=1)
+        return out + history[:, -1:]  # (B, H, D)
