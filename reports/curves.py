@@ -41,11 +41,23 @@ class CurveError(ValueError):
     """Bad input to ``reports.curves`` (one line for the command line)."""
 
 
+def running_mean(values: Sequence[float], width: int) -> np.ndarray:
+    """Centred moving average over ``width`` (odd) consecutive values; the window shrinks at the ends.
+
+    ``out[i] = mean(values[max(0, i - h) : i + h + 1])`` with ``h = width // 2``; ``width=1`` is the identity.
+    """
+    v = np.asarray(values, dtype=float)
+    h = width // 2
+    return np.array([v[max(0, i - h): i + h + 1].mean() for i in range(len(v))])
+
+
 def plateau_epoch(epochs: Sequence[int], values: Sequence[float], tol: float, higher: bool,
-                  relative: bool = False) -> int:
+                  relative: bool = False, smooth: int = 1) -> int:
     """The first evaluated epoch from which the curve stays within ``tol`` of its best value.
 
-    With ``best = max(values)`` (``higher``) or ``min(values)``, and the margin ``m = tol`` (or
+    The curve is first smoothed by :func:`running_mean` over ``smooth`` evaluations (1: as is; the
+    validation protocol of the curves is small, so single evaluations are noisy). Then, with
+    ``best = max(values)`` (``higher``) or ``min(values)``, and the margin ``m = tol`` (or
     ``tol * |best|`` when ``relative``), the result is the smallest ``epochs[i]`` such that every
     ``values[j]``, ``j >= i``, satisfies ``values[j] >= best - m`` (``higher``) or
     ``values[j] <= best + m``. NaN values (an epoch without the metric) are skipped. If only the last
@@ -58,6 +70,7 @@ def plateau_epoch(epochs: Sequence[int], values: Sequence[float], tol: float, hi
         tol: the margin (absolute, or a fraction of ``|best|``).
         higher: True when larger values are better.
         relative: ``tol`` is a fraction of ``|best|``.
+        smooth: width of the running mean applied first (odd; 1 = none).
 
     Returns:
         The plateau epoch (an element of ``epochs``).
@@ -72,7 +85,7 @@ def plateau_epoch(epochs: Sequence[int], values: Sequence[float], tol: float, hi
     ok = np.isfinite(v)
     if not ok.any():
         raise ValueError("no finite value in the curve")
-    e, v = e[ok], v[ok]
+    e, v = e[ok], running_mean(v[ok], smooth)
     best = v.max() if higher else v.min()
     margin = tol * abs(best) if relative else tol
     inside = v >= best - margin if higher else v <= best + margin
@@ -161,7 +174,8 @@ def plateau_table(curves: pd.DataFrame, rules: Mapping[str, Mapping[str, Any]],
             if c.empty:
                 continue
             e = plateau_epoch(c["epoch"].tolist(), c["mean"].tolist(), float(rule["tol"]),
-                              rule["better"] == "higher", bool(rule.get("relative", False)))
+                              rule["better"] == "higher", bool(rule.get("relative", False)),
+                              int(rule.get("smooth", 1)))
             row[f"plateau {m}"] = e
             chosen = max(chosen, e)
             if e == int(c["epoch"].max()):

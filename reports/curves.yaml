@@ -7,9 +7,10 @@ metrics:
   curve_fid_tr: "FID_tr ↓ (validation)"
   curve_div_w: "Div_w ↑ (validation)"
   curve_pred_len: "predicted length (validation)"
-# The plateau rule: a metric has plateaued at the first evaluated epoch from which every later value
-# (that one included) stays within `tol` of the best value of the whole curve (`relative`: tol × |best|).
-# A method's chosen epochs are the largest plateau epoch of these metrics (the mean over its seeds).
+# The plateau rule: the curve (the mean over seeds) is smoothed by a running mean over `smooth`
+# evaluations; the metric has plateaued at the first evaluated epoch from which every later smoothed
+# value (that one included) stays within `tol` of the best smoothed value (`relative`: tol × |best|).
+# A method's chosen epochs are the largest plateau epoch of these metrics.
 plateau:
-  curve_acc: {tol: 3.0, better: higher}
-  val_loss: {tol: 0.05, better: lower, relative: true}
+  curve_acc: {tol: 3.0, better: higher, smooth: 3}
+  val_loss: {tol: 0.05, better: lower, relative: true, smooth: 3}

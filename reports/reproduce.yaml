@@ -27,6 +27,12 @@ scales:
     datasets: [synthetic]
     seeds: [0]
     overrides: [dataset.val=null]
+  converged:
+    description: "every row of Tables 2-6 trained to its validation plateau (trainer=converged), 3 training seeds, 2 runs at once (docs/convergence.md: about 2.5 h on 2 cores)"
+    datasets: [synthetic]
+    seeds: [0, 1, 2]
+    jobs: 2
+    overrides: [dataset.val=null, trainer=converged, eval.diagnostics=false, trainer.progress=false]
   paper:
     description: "the GRAB-, NTU- and BABEL-like presets, 3 training seeds (many hours on 2 cores)"
     datasets: [synthetic_grab, synthetic_ntu, synthetic_babel]

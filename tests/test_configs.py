@@ -293,16 +293,17 @@ def test_option_file_is_what_composes(group: str, option: str) -> None:
 # -------------------------------------------------------------------------------------------------- presets
 _EVAL_PAPER = {"eval.histories_per_action": 50, "eval.chain_histories_per_action": 10}
 _PAPER_TO_RELEASED = {"dataset.sampler.step": 0.08, "method.model.smooth_squared": False,
-                      "preset.smooth_squared": False, **_EVAL_PAPER}
+                      "preset.smooth_squared": False, "preset.transformer_output": "pose", **_EVAL_PAPER}
+_POSE = {"backbone.net.output": "pose", "method.model.backbone.output": "pose"}  # the released draft's decoder output
 _BIG = {"d_ff": 1024, "d_model": 256, "n_layer": 8, "nz": 256}
 PRESET_OFFICIAL = {  # (dataset, backbone) -> every value preset=official changes, by hand from the released code
-    ("grab", "transformer"): {**_PAPER_TO_RELEASED, "trainer.precision": "fp64", "trainer.grad_clip": None,
+    ("grab", "transformer"): {**_PAPER_TO_RELEASED, **_POSE, "trainer.precision": "fp64", "trainer.grad_clip": None,
                               **{f"{node}.{k}": v for node in ("dataset.transformer", "backbone.net",
                                                                 "method.model.backbone") for k, v in _BIG.items()}},
     ("babel", "rnn"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0, "trainer.skip_step_above": 1e5,
                        **{f"dataset.transformer.{k}": v for k, v in _BIG.items()}},
     ("synthetic", "rnn"): {**_PAPER_TO_RELEASED, "trainer.precision": "fp64", "trainer.grad_clip": None},
-    ("synthetic_babel", "transformer"): {**_PAPER_TO_RELEASED, "trainer.grad_clip": 200.0,
+    ("synthetic_babel", "transformer"): {**_PAPER_TO_RELEASED, **_POSE, "trainer.grad_clip": 200.0,
                                          "trainer.skip_step_above": 1e5},  # the embedded sizes stay
 }
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import FAST, compose_cfg, resolved
 
-from reports.curves import load_spec, main, plateau_epoch
+from reports.curves import load_spec, main, plateau_epoch, running_mean
 from wat.errors import DataError
 
 
@@ -29,6 +29,13 @@ def test_plateau_epoch_by_hand() -> None:
     assert plateau_epoch([5, 10], [7.0, 7.0], tol=0.0, higher=False) == 5
     # NaN (an epoch without the metric) is skipped
     assert plateau_epoch([10, 20, 30], [1.0, float("nan"), 1.0], tol=0.1, higher=True) == 10
+    # smoothed over 3: [35, 42.67, 55, 58, 58] -> best 58, band >= 55: plateau at 30 (the single 20 -> 50 jump
+    # no longer decides it); unsmoothed the same curve plateaus at 30 too, a noisy one differs:
+    assert running_mean([20, 50, 58, 57, 59], 3).round(2).tolist() == [35.0, 42.67, 55.0, 58.0, 58.0]
+    noisy = [50, 60, 52, 61, 60]  # best 61, band >= 58: unsmoothed the 52 at epoch 30 pushes it to 40
+    assert plateau_epoch([10, 20, 30, 40, 50], noisy, tol=3.0, higher=True) == 40
+    # smoothed [55, 54, 57.67, 57.67, 60.5] -> best 60.5, band >= 57.5: from epoch 30
+    assert plateau_epoch([10, 20, 30, 40, 50], noisy, tol=3.0, higher=True, smooth=3) == 30
     with pytest.raises(ValueError, match="non-empty"):
         plateau_epoch([], [], tol=1.0, higher=True)
     with pytest.raises(ValueError, match="no finite"):

@@ -563,3 +563,26 @@ def test_bf16_autocast_keeps_float32_losses_and_the_fused_kernel_is_as_close_as_
         s_f = fused.eval().sample(batch.history, batch.action, 3, H, torch.Generator().manual_seed(6))
         s_r = reference.eval().sample(batch.history, batch.action, 3, H, torch.Generator().manual_seed(6))
     torch.testing.assert_close(s_f.float(), s_r.float(), rtol=0, atol=5e-2)
+
+
+def test_transformer_velocity_output_is_the_cumulative_sum_from_the_last_pose() -> None:
+    torch.manual_seed(0)
+    kw = dict(n_features=D, n_action=A, nz=8, d_model=8, n_head=2, n_layer=2, d_ff=16, dropout=0.0, max_len=64)
+    vel = TransformerBackbone(**kw, output="velocity").eval()
+    x = torch.randn(3, N, D)
+    a = torch.tensor([0, 1, 2])
+    z = torch.randn(3, 8)
+    # the zero-initialised head starts from the static future: every frame is x_N
+    assert torch.equal(vel.decode(x, a, z, H), x[:, -1:].expand(-1, H, -1))
+    torch.nn.init.normal_(vel.dec_out.weight)
+    torch.nn.init.normal_(vel.dec_out.bias)
+    pose = TransformerBackbone(**kw, output="pose").eval()
+    pose.load_state_dict(vel.state_dict())  # the same weights: pose gives x_N + v_t, velocity x_N + sum_{s<=t} v_s
+    v = pose.decode(x, a, z, H) - x[:, -1:]
+    y = vel.decode(x, a, z, H)
+    manual = x[:, -1:].clone().expand(-1, H, -1).clone()
+    for t in range(H):
+        manual[:, t] = x[:, -1] + v[:, : t + 1].sum(1)
+    torch.testing.assert_close(y, manual, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="output must be 'pose' or 'velocity'"):
+        TransformerBackbone(**kw, output="acceleration")

@@ -13,4 +13,4 @@ net:
   d_ff: ${dataset.transformer.d_ff}
   dropout: 0.1
   max_len: 1024
-  output: pose           # pose (official draft: y_t - x_N per frame) | velocity (y_t - y_{t-1}, summed from x_N)
+  output: ${preset.transformer_output}   # velocity (y_t - y_{t-1}, summed from x_N) | pose (official draft: y_t - x_N)

@@ -8,6 +8,7 @@ defaults:
   - override /eval: paper
 preset:
   smooth_squared: false     # the released code: the L2 norm, not squared
+  transformer_output: pose  # the released transformer draft: each frame's pose minus x_N
 dataset:
   sampler:
     step: 0.08              # act_trans_k, hard-coded in the released samplers
