@@ -211,15 +211,14 @@ def draw(curves: pd.DataFrame, labels: Mapping[str, str], methods: Mapping[str, 
             if c.empty:
                 continue
             col = colours[i % 10]
-            ax.plot(c["epoch"], c["mean"], color=col, label=name, lw=1.5)
+            scale = float(c["mean"].iloc[0]) if m == "val_loss" and c["mean"].iloc[0] else 1.0  # losses differ in size
+            ax.plot(c["epoch"], c["mean"] / scale, color=col, label=name, lw=1.5)
             if c["seeds"].max() > 1:
-                ax.fill_between(c["epoch"], c["low"], c["high"], color=col, alpha=0.2, lw=0)
+                ax.fill_between(c["epoch"], c["low"] / scale, c["high"] / scale, color=col, alpha=0.2, lw=0)
             if chosen and name in chosen:
                 ax.axvline(chosen[name], color=col, ls=":", lw=1)
         ax.set_title(labels[m], fontsize=9)
         ax.set_xlabel("epoch")
-        if m == "val_loss":
-            ax.set_yscale("log")
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     for suffix in (".png", ".pdf"):

@@ -2,7 +2,7 @@
 # Panels of the figure, in order: the metric logged per epoch -> its axis label. val_* come from the
 # trainer's validation loss (trainer.val_every), curve_* from the validation protocol (eval.curve.every).
 metrics:
-  val_loss: "validation loss"
+  val_loss: "validation loss / its first value"
   curve_acc: "Acc ↑ (validation)"
   curve_fid_tr: "FID_tr ↓ (validation)"
   curve_div_w: "Div_w ↑ (validation)"
@@ -10,7 +10,8 @@ metrics:
 # The plateau rule: the curve (the mean over seeds) is smoothed by a running mean over `smooth`
 # evaluations; the metric has plateaued at the first evaluated epoch from which every later smoothed
 # value (that one included) stays within `tol` of the best smoothed value (`relative`: tol × |best|).
-# A method's chosen epochs are the largest plateau epoch of these metrics.
+# A method's chosen epochs are the largest plateau epoch of these metrics: the tables' own metrics, Acc
+# and Div_w (the validation loss of a CVAE keeps creeping down long after they have settled).
 plateau:
   curve_acc: {tol: 3.0, better: higher, smooth: 3}
-  val_loss: {tol: 0.05, better: lower, relative: true, smooth: 3}
+  curve_div_w: {tol: 0.05, better: higher, relative: true, smooth: 3}

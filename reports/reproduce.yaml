@@ -17,9 +17,10 @@ scales:
     overrides: [trainer.epochs=100, trainer.epochs_fix=100, trainer.val_every=10, eval.curve.every=10,
                 eval.test=false, trainer.progress=false]
   smoke:
-    description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol"
+    description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol, 2 runs at once"
     datasets: [synthetic]
     seeds: [0]
+    jobs: 2
     overrides: [dataset.val=null, trainer=debug, eval=quick, dataset.classifier.epochs=1,
                 dataset.classifier.epochs_fix=0, dataset.classifier.steps_per_epoch=2]
   default:

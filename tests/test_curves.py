@@ -203,3 +203,23 @@ def test_probe_draws_a_fixed_k_methods_own_number_of_samples(monkeypatch: pytest
     assert [e["k"] for e in seen] == [4, 10]
     assert all(e["histories_per_action"] == 3 and e["seeds"] == [26] and e["chain_steps"] == 0
                and e["diagnostics"] is False for e in seen)
+
+
+def test_hash_ignores_derived_settings_and_disabled_curves() -> None:
+    from omegaconf import OmegaConf
+
+    from wat.config import config_hash
+
+    r = OmegaConf.to_container(compose_cfg([]), resolve=True)
+    h = config_hash(r)
+    # settings that act only through hashed values, and the curves while off, do not enter the hash
+    bare = {**r, "method": {k: v for k, v in r["method"].items() if k not in ("converged", "converged_by_backbone")},
+            "preset": {k: v for k, v in r["preset"].items() if k != "transformer_output"},
+            "eval": {k: v for k, v in r["eval"].items() if k != "curve"}}
+    assert config_hash(bare) == h
+    # ... but what they feed does, and so do the curves once on
+    assert config_hash({**r, "trainer": {**r["trainer"], "epochs": r["trainer"]["epochs"] + 1}}) != h
+    assert config_hash({**r, "eval": {**r["eval"], "curve": {**r["eval"]["curve"], "every": 5}}}) != h
+    tran = OmegaConf.to_container(compose_cfg(["backbone=transformer"]), resolve=True)
+    pose = OmegaConf.to_container(compose_cfg(["backbone=transformer", "backbone.net.output=pose"]), resolve=True)
+    assert config_hash(tran) != config_hash(pose)

@@ -430,5 +430,7 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     assert "—" not in t2 and "Ours (RNN)" in t2 and (tmp_path / "rep" / "missing.txt").read_text() == ""
     assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()
     again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
-    assert again.returncode == 0 and "already finished" in again.stderr  # nothing retrained
-    assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 5
+    # nothing retrained: every run (in the scale's two worker processes) says so; the seconds are a worker's
+    # first imports at most
+    assert again.returncode == 0 and again.stderr.count("already finished") == 13, again.stderr[-3000:]
+    assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 30

@@ -75,11 +75,37 @@ def compose_config(overrides: Sequence[str], return_hydra_config: bool = False) 
         return compose("config", overrides=with_overlays(overrides), return_hydra_config=return_hydra_config)
 
 
+DERIVED = (("method", "converged"), ("method", "converged_by_backbone"), ("method", "stage1", "converged"),
+           ("method", "stage1", "converged_by_backbone"), ("preset", "transformer_output"))
+"""Settings that act only through other, hashed values (``trainer=converged`` reads ``method.converged``
+into ``trainer.epochs``; ``preset.transformer_output`` becomes ``backbone.net.output``): left out of the
+hash, so that adding them changed no run's hash."""
+
+
+def _without(tree: Any, path: Sequence[str]) -> Any:
+    """``tree`` without the nested key ``path`` (a copy of the containers on the way; absent: unchanged)."""
+    if not path or not isinstance(tree, Mapping) or path[0] not in tree:
+        return tree
+    if len(path) == 1:
+        return {k: v for k, v in tree.items() if k != path[0]}
+    return {**tree, path[0]: _without(tree[path[0]], path[1:])}
+
+
 def config_hash(resolved: Mapping[str, Any]) -> str:
-    """Hash of everything that determines a run's result (not where it logs or how it prints)."""
-    sem = {k: v for k, v in resolved.items() if k not in NON_SEMANTIC}
+    """Hash of everything that determines a run's result (not where it logs or how it prints).
+
+    Left out: :data:`NON_SEMANTIC` subtrees, :data:`NON_SEMANTIC_TRAINER` fields, :data:`DERIVED`
+    settings, and ``eval.curve`` while the learning curves are off (``eval.curve.every: 0``: the run
+    computes exactly what it did before the option existed).
+    """
+    sem: Any = {k: v for k, v in resolved.items() if k not in NON_SEMANTIC}
     if isinstance(sem.get("trainer"), Mapping):
         sem["trainer"] = {k: v for k, v in sem["trainer"].items() if k not in NON_SEMANTIC_TRAINER}
+    for path in DERIVED:
+        sem = _without(sem, path)
+    curve = sem.get("eval", {}).get("curve") if isinstance(sem.get("eval"), Mapping) else None
+    if isinstance(curve, Mapping) and not curve.get("every"):
+        sem = _without(sem, ("eval", "curve"))
     return hashlib.sha256(json.dumps(sem, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
