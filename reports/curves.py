@@ -122,25 +122,46 @@ def load_curves(uri: str, experiment: str, metrics: Sequence[str]) -> pd.DataFra
         raise CurveError(f"{uri}: experiment {experiment!r} has no finished training run")
     client = mlflow_client(uri)
     rows = []
+    logged = [m for m in metrics if m != "curve_len_gap"] + ["curve_gt_len"] * ("curve_len_gap" in metrics)
     for _, r in runs.iterrows():
         trained = r.get("params.trainer.epochs")
         epochs = int(float(trained)) if pd.notna(trained) else None
-        for m in metrics:
+        for m in dict.fromkeys(logged):
             for point in client.get_metric_history(r["run_id"], m):
                 if epochs is not None and point.step >= epochs:
                     continue
                 rows.append({**{g: r[f"tags.{g}"] for g in GROUP}, "seed": r["tags.seed"], "run_id": r["run_id"],
                              "epoch": point.step + 1, "metric": m, "value": point.value})
     df = pd.DataFrame(rows)
+    if not df.empty and "curve_len_gap" in metrics:
+        df = pd.concat([df, length_gap(df)], ignore_index=True)
     if df.empty or not df["metric"].str.startswith("curve_").any():
         raise CurveError(f"{uri}: no run of experiment {experiment!r} logged learning curves ({', '.join(metrics)}); "
                          f"train with eval.curve.every=N (python -m reports.reproduce --scale curves)")
     return df
 
 
+def length_gap(df: pd.DataFrame) -> pd.DataFrame:
+    """``curve_len_gap = |curve_pred_len - curve_gt_len|`` per (run, epoch) where both were logged.
+
+    How far the predicted future length is from the GT one (frames): what the stop criterion gets
+    right, which neither of the two lengths says alone. Rows in the long format of :func:`load_curves`.
+    """
+    both = df[df["metric"].isin(["curve_pred_len", "curve_gt_len"])]
+    if both.empty:
+        return both
+    keys = [*GROUP, "seed", "run_id", "epoch"]
+    wide = both.pivot_table(index=keys, columns="metric", values="value").dropna().reset_index()
+    if not {"curve_pred_len", "curve_gt_len"} <= set(wide.columns):
+        return both.iloc[:0]
+    wide["value"] = (wide["curve_pred_len"] - wide["curve_gt_len"]).abs()
+    return wide[keys + ["value"]].assign(metric="curve_len_gap")
+
+
 def group_name(key: Mapping[str, str], methods: Mapping[str, Any]) -> str:
-    """``Ours (RNN)``-style name of a group (the tables' method names), with the ablation unless ``both``."""
-    name = f"{key['method']}-{key['backbone']}"
+    """``Ours (RNN)``-style name of a group (the tables' method names, else ``reports/curves.yaml``'s
+    ``names``), with the ablation unless ``both``."""
+    name = load_spec().get("names", {}).get(key["method"], f"{key['method']}-{key['backbone']}")
     for entry in methods.values():
         sel = entry["select"]
         if all(str(key.get(k)) == str(v) for k, v in sel.items()):

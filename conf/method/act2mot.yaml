@@ -7,7 +7,7 @@ name: act2mot
 # sees label != history action while the evaluation queries every label (docs/baselines.md,
 # "Pseudo-transition pairs"); false forces dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-converged: {epochs: 90, epochs_fix: 30}   # trainer=converged: where the validation curves plateau (docs/convergence.md)
+converged: {epochs: 80, epochs_fix: 27}   # trainer=converged: where its validation curves plateau (docs/convergence.md)
 lr: ${dataset.lr.rnn}        # WAT's Adam lr, shared by the baselines (docs/baselines.md, "Shared settings"); A2M used 2e-4
 model:
   _target_: baselines.act2mot.Act2Mot

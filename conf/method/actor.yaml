@@ -6,7 +6,7 @@ name: actor
 # Train on WAT's pseudo-transition pairs (docs/baselines.md, "Pseudo-transition pairs"); false forces
 # dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-converged: {epochs: 100, epochs_fix: 34}  # trainer=converged: the curves' length, still improving there (docs/convergence.md)
+converged: {epochs: 100, epochs_fix: 34}  # trainer=converged: the curves' length; its Acc still rises there (docs/convergence.md)
 lr: ${dataset.lr.transformer}   # WAT's transformer lr (docs/baselines.md, "Shared settings"); ACTOR used 1e-4
 stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:

@@ -6,7 +6,7 @@ name: dlow_vae
 # Train on WAT's pseudo-transition pairs (docs/baselines.md, "Pseudo-transition pairs"); false forces
 # dataset.sampler.weakly_sup off.
 train_on_pseudo_transitions: true
-converged: {epochs: 70, epochs_fix: 24}   # trainer=converged: where the validation curves plateau (docs/convergence.md)
+converged: {epochs: 70, epochs_fix: 24}   # trainer=converged: where its validation curves plateau (docs/convergence.md)
 lr: ${dataset.lr.rnn}        # WAT's Adam lr (docs/baselines.md, "Shared settings"); DLow used 1e-3
 stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:

@@ -3,8 +3,8 @@ name: wat
 train_on_pseudo_transitions: true   # false forces dataset.sampler.weakly_sup off (the ablation rows set it too)
 # trainer=converged: where the validation curves plateau on the embedded default, per backbone (docs/convergence.md)
 converged_by_backbone:
-  rnn: {epochs: 60, epochs_fix: 20}
-  transformer: {epochs: 100, epochs_fix: 34}
+  rnn: {epochs: 80, epochs_fix: 27}
+  transformer: {epochs: 90, epochs_fix: 30}
 converged: ${method.converged_by_backbone.${backbone.name}}
 lr: ${dataset.lr.${backbone.name}}   # paper Sec. 4.2: per dataset and backbone
 stop: null                           # evaluation stop: null = the variance criterion of eq. 8
