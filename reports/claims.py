@@ -4,7 +4,8 @@ The claims are declared in ``reports/claims.yaml`` (the paper's sentence, the me
 runs and the relation). Every comparison is made per training seed on the runs' final metrics (each a
 mean over the evaluation seeds), on every dataset of the experiment that has runs of both groups:
 
-* ``>`` / ``<``: ``a > factor * b`` / ``a < factor * b`` (``factor`` 1 unless given);
+* ``>`` / ``<``: ``a > factor * b + offset`` / ``a < factor * b + offset`` (``factor`` 1 and ``offset``
+  0 unless given; "does not drop by more than 10" is ``>`` with ``offset: -10``);
 * ``~``: ``|a - b| <= tol``.
 
 Verdict: **holds** when every training seed satisfies the comparison, **does not hold** when none
@@ -52,12 +53,12 @@ def load_claims(path: str | Path | None = None) -> list[dict[str, Any]]:
     return claims
 
 
-def satisfied(a: float, b: float, relation: str, factor: float = 1.0, tol: float = 0.0) -> bool:
-    """Whether ``a relation b`` holds: ``a > factor*b``, ``a < factor*b`` or ``|a - b| <= tol``."""
+def satisfied(a: float, b: float, relation: str, factor: float = 1.0, tol: float = 0.0, offset: float = 0.0) -> bool:
+    """Whether ``a relation b`` holds: ``a > factor*b + offset``, ``a < factor*b + offset`` or ``|a - b| <= tol``."""
     if relation == ">":
-        return a > factor * b
+        return a > factor * b + offset
     if relation == "<":
-        return a < factor * b
+        return a < factor * b + offset
     if relation == "~":
         return abs(a - b) <= tol
     raise ValueError(f"unknown relation {relation!r}")
@@ -89,6 +90,7 @@ def check_claims(runs: pd.DataFrame, claims: Sequence[Mapping[str, Any]]) -> pd.
     datasets = sorted(runs["tags.dataset"].dropna().astype(str).unique()) if not runs.empty else []
     for c in claims:
         rel, factor, tol = c["relation"], float(c.get("factor", 1.0)), float(c.get("tol", 0.0))
+        offset = float(c.get("offset", 0.0))
         metric_a, metric_b = c["metric"], c.get("metric_b", c["metric"])
         for b_sel in c["b"]:
             for ds in datasets:
@@ -97,14 +99,15 @@ def check_claims(runs: pd.DataFrame, claims: Sequence[Mapping[str, Any]]) -> pd.
                 seeds = sorted(set(a.index) & set(b.index))
                 if a.empty and b.empty:
                     continue
-                ok = [satisfied(a[s], b[s], rel, factor, tol) for s in seeds]
+                ok = [satisfied(a[s], b[s], rel, factor, tol, offset) for s in seeds]
                 verdict = ("no runs" if not seeds else "holds" if all(ok) else
                            "does not hold" if not any(ok) else "mixed")
                 rel_txt = {">": ">", "<": "<", "~": "≈"}[rel] + (f" {factor:g} ×" if factor != 1.0 else "") + (
                     f" (±{tol:g})" if rel == "~" else "")
+                b_txt = f" {offset:+g}" if offset else ""
                 rows.append({
                     "claim": c["id"], "source": c["source"], "dataset": ds,
-                    "a": _label(c["a"], metric_a), "relation": rel_txt, "b": _label(b_sel, metric_b),
+                    "a": _label(c["a"], metric_a), "relation": rel_txt, "b": _label(b_sel, metric_b) + b_txt,
                     "a value": _fmt(a[seeds] if seeds else a), "b value": _fmt(b[seeds] if seeds else b),
                     "a eval std": _spread(runs, {"dataset": ds, **c["a"]}, metric_a),
                     "b eval std": _spread(runs, {"dataset": ds, **b_sel}, metric_b),

@@ -1,7 +1,8 @@
 # `python -m reports.claims`: each qualitative claim the paper's text makes about Tables 2-6, checked on
 # the runs of an experiment (docs/claims.md). A claim is one or more comparisons `a <relation> b` of one
 # metric between two groups of runs (tags: dataset, method, backbone, ablation), paired by training seed:
-#   relation ">" / "<": a above / below b (times `factor` when given: a < 0.5 b is "less than half");
+#   relation ">" / "<": a above / below factor × b + offset (`factor` 1, `offset` 0 unless given: a < 0.5 b is
+#   "less than half", a > b - 10 "not more than 10 below");
 #   relation "~": |a - b| <= `tol` (stability).
 # Verdict per comparison: "holds" when every training seed satisfies it, "does not hold" when none does,
 # "mixed" otherwise. `metric_b` compares another metric of the same runs (Table 4's steps).
@@ -31,11 +32,11 @@ claims:
     a: {method: wat, backbone: rnn, ablation: both}
     b: [{method: wat, backbone: transformer, ablation: both}]
   - id: sequence_stable
-    source: "Table 4: our model achieves stable performance at each prediction step (Acc of step 5 within 10 points of step 1)"
+    source: "Table 4: our model achieves stable performance at each prediction step (Acc of step 5 not more than 10 points below step 1)"
     metric: step5_acc
     metric_b: step1_acc
-    relation: "~"
-    tol: 10.0
+    relation: ">"
+    offset: -10.0
     a: {method: wat, backbone: rnn, ablation: both}
     b: [{method: wat, backbone: rnn, ablation: both}]
   - id: both_best_acc

@@ -158,6 +158,8 @@ def test_claims_verdicts_by_hand() -> None:
          "b": [{"method": "wat", "backbone": "transformer", "ablation": "both"}]},
         {"id": "stable", "source": "s", "metric": "step5_acc", "metric_b": "step1_acc", "relation": "~", "tol": 10.0,
          "a": ours, "b": [ours]},
+        {"id": "no_drop", "source": "s", "metric": "step5_acc", "metric_b": "step1_acc", "relation": ">",
+         "offset": -10.0, "a": ours, "b": [ours]},
     ]
     t = check_claims(runs, claims)
     verdicts = dict(zip(t["b"], t["verdict"], strict=True))
@@ -173,6 +175,9 @@ def test_claims_verdicts_by_hand() -> None:
     # |55 - 60| <= 10 in seed 0, |45 - 60| > 10 in seed 1
     stable = t[t["claim"] == "stable"].iloc[0]
     assert stable["verdict"] == "mixed" and stable["seeds satisfied"] == 1
+    # 55 > 60 - 10 in seed 0, 45 > 50 fails in seed 1
+    no_drop = t[t["claim"] == "no_drop"].iloc[0]
+    assert no_drop["seeds satisfied"] == 1 and no_drop["b"] == "step1_acc of wat/rnn/both -10"
 
 
 def test_shipped_claims_parse_and_name_table_groups() -> None:

@@ -12,7 +12,10 @@
   the official repo's form: at every layer ``c`` is re-projected by a per-layer Linear, prepended to the
   sequence, the standard encoder layer is applied and the condition outputs are dropped.  Condition and
   history rows see condition + history only; future row ``t`` also sees future rows ``<= t``.  The last
-  ``H`` outputs go through a Linear plus the ``x_N`` residual.  One forward pass, not autoregressive.
+  ``H`` outputs go through a Linear: with ``output="velocity"`` (the default through
+  ``preset.transformer_output``) each is the change from the previous frame and the future is their
+  cumulative sum from ``x_N``; with ``output="pose"`` (the official draft, ``preset=official``) each is
+  the pose minus ``x_N`` (docs/convergence.md, deviation M12).  One forward pass, not autoregressive.
 
 Deviations from the official draft (which was never trained in the repository): positional encoding is
 added to the frame positions only (the official posterior/prior also add it to the two tokens, shifting
