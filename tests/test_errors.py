@@ -209,7 +209,8 @@ def test_prepare_clamps_epochs_fix_before_hashing(caplog: pytest.LogCaptureFixtu
 def test_check_eval_names_the_bad_field(field: str, value: object) -> None:
     good = {"k": 3, "histories_per_action": 2, "seeds": [26], "batch_histories": 2, "dtw_backend": "exact",
             "chain_steps": 2, "chain_histories_per_action": 1, "fid_mode": "paper", "figure_samples": 2,
-            "validation": False, "test": True, "diagnostics": True}
+            "validation": False, "test": True, "diagnostics": True,
+            "curve": {"every": 0, "histories_per_action": 1, "k": 2, "seeds": [26]}}
     check_eval(good)
     with pytest.raises(DataError, match=rf"^eval\.{field} must be "):
         check_eval({**good, field: value})
