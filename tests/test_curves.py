@@ -67,11 +67,11 @@ def curve_runs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict, di
 
 
 def test_probe_leaves_the_training_trajectory_unchanged(curve_runs: tuple) -> None:
-    import torch
+    from wat.train import load_checkpoint
 
     _, a, b = curve_runs
-    ha = torch.load(a.run_dir / "last.pt", weights_only=False)["history"]
-    hb = torch.load(b.run_dir / "last.pt", weights_only=False)["history"]
+    ha = load_checkpoint(a.run_dir / "last.pt")["history"]
+    hb = load_checkpoint(b.run_dir / "last.pt")["history"]
     assert [h["train_loss"] for h in ha] == [h["train_loss"] for h in hb]  # bit-identical
     assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
     # probed at epoch 2 (every 2) and at the last epoch (3), not at epoch 1
@@ -95,7 +95,9 @@ def test_curves_cli_writes_the_figure_table_and_values(curve_runs: tuple, capsys
     values = pd.read_csv(out / "curves.csv")
     acc = values[(values["metric"] == "curve_acc") & (values["run_id"] == a.run_id)].sort_values("epoch")
     assert acc["epoch"].tolist() == [2, 3]  # 1-based epochs; the final evaluation (step = epochs) is not a point
-    hist = {h["epoch"] + 1: h for h in __import__("torch").load(a.run_dir / "last.pt", weights_only=False)["history"]}
+    from wat.train import load_checkpoint
+
+    hist = {h["epoch"] + 1: h for h in load_checkpoint(a.run_dir / "last.pt")["history"]}
     assert np.allclose(acc["value"], [hist[2]["curve_acc"], hist[3]["curve_acc"]])
     assert (out / "convergence.png").stat().st_size > 0 and (out / "convergence.pdf").exists()
     table = (out / "convergence.md").read_text()

@@ -432,5 +432,5 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     # nothing retrained: every run (in the scale's two worker processes) says so; the seconds are a worker's
     # first imports at most
-    assert again.returncode == 0 and again.stderr.count("already finished") == 13, again.stderr[-3000:]
+    assert again.returncode == 0 and again.stderr.count("not retrained") == 13, again.stderr[-3000:]
     assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 30
