@@ -10,7 +10,7 @@ defaults:
   - _self_
 name: dlow
 train_on_pseudo_transitions: ${.stage1.train_on_pseudo_transitions}
-converged: {epochs: 70, epochs_fix: 24}    # trainer=converged: NOT measured yet: its stage 1's plateau, assumed (docs/convergence.md)
+converged: {epochs: 40, epochs_fix: 13}   # trainer=converged: where its validation curves plateau (docs/convergence.md)
 lr: 1.0e-4                   # DLow's mapping-network lr
 stop: null                   # evaluation stop: the variance criterion of eq. 8
 model:
