@@ -160,8 +160,9 @@ def length_gap(df: pd.DataFrame) -> pd.DataFrame:
 
 def group_name(key: Mapping[str, str], methods: Mapping[str, Any]) -> str:
     """``Ours (RNN)``-style name of a group (the tables' method names, else ``reports/curves.yaml``'s
-    ``names``), with the ablation unless ``both``."""
-    name = load_spec().get("names", {}).get(key["method"], f"{key['method']}-{key['backbone']}")
+    ``names``, which :func:`main` adds to ``methods`` as ``{"md": name, "select": {"method": m}}``),
+    with the ablation unless ``both``."""
+    name = f"{key['method']}-{key['backbone']}"
     for entry in methods.values():
         sel = entry["select"]
         if all(str(key.get(k)) == str(v) for k, v in sel.items()):
@@ -283,7 +284,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CurveError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    methods = load_specs()["methods"]
+    methods = {**load_specs()["methods"],  # the tables' names first, then the other groups'
+               **{f"name_{m}": {"md": n, "select": {"method": m}} for m, n in spec.get("names", {}).items()}}
     curves = mean_curves(df)
     table = plateau_table(curves, spec["plateau"], methods)
     out = Path(args.out)

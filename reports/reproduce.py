@@ -141,9 +141,9 @@ def execute(jobs: Sequence[Job], base: Sequence[str], experiment: str, n_jobs: i
 
             results = Parallel(n_jobs=n_jobs, backend="loky", return_as="generator_unordered")(
                 delayed(run_job)(job, base, experiment, parent, threads) for job in jobs)
-            by_key = {(j.describe(), j.seed): j for j in jobs}
+            by_key = {j.describe(): j for j in jobs}  # the description names the group and the seed
             for n, res in enumerate(results):  # workers return copies: copy the outcome back
-                job = by_key[(res.describe(), res.seed)]
+                job = by_key[res.describe()]
                 job.run_id, job.status, job.seconds, job.overrides = res.run_id, res.status, res.seconds, res.overrides
                 done(n, job)
         else:

@@ -628,6 +628,19 @@ def cached_child(client: Any, exp_id: str, original: Any, parent: str, tags: Map
     return run_id
 
 
+def _check_sizes(node: Mapping[str, Any], where: str, lows: Mapping[str, int], why: Mapping[str, str] | None = None
+                 ) -> None:
+    """Raise :class:`DataError` unless every ``node[field]`` is an integer ``>= lows[field]`` and
+    ``node["seeds"]`` a non-empty list of integers (fields named ``<where>.<field>``, ``why`` appended)."""
+    for field, low in lows.items():
+        v = node.get(field)
+        if not isinstance(v, int) or isinstance(v, bool) or v < low:
+            raise DataError(f"{where}.{field} must be an integer >= {low}, got {v!r}{(why or {}).get(field, '')}")
+    seeds = node.get("seeds")
+    if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
+        raise DataError(f"{where}.seeds must be a non-empty list of integers, got {seeds!r}")
+
+
 def check_eval(eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any] | None = None) -> None:
     """Raise :class:`DataError` naming the first bad field of the resolved ``eval`` node (checked before any work).
 
@@ -637,28 +650,16 @@ def check_eval(eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any] | None =
     for field, allowed in {"fid_mode": ("paper", "standard"), "dtw_backend": ("exact", "fastdtw")}.items():
         if eval_cfg.get(field) not in allowed:
             raise DataError(f"eval.{field} must be one of {list(allowed)}, got {eval_cfg.get(field)!r}")
-    for field, low in {"k": 2, "histories_per_action": 1, "batch_histories": 1, "chain_steps": 0,
-                       "chain_histories_per_action": 1, "figure_samples": 1}.items():
-        v = eval_cfg.get(field)
-        if not isinstance(v, int) or isinstance(v, bool) or v < low:
-            why = " (Div and Div_w compare pairs of samples)" if field == "k" else ""
-            raise DataError(f"eval.{field} must be an integer >= {low}, got {v!r}{why}")
-    seeds = eval_cfg.get("seeds")
-    if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
-        raise DataError(f"eval.seeds must be a non-empty list of integers, got {seeds!r}")
+    _check_sizes(eval_cfg, "eval", {"k": 2, "histories_per_action": 1, "batch_histories": 1, "chain_steps": 0,
+                                    "chain_histories_per_action": 1, "figure_samples": 1},
+                 {"k": " (Div and Div_w compare pairs of samples)"})
     for field in ("validation", "test", "diagnostics"):
         if not isinstance(eval_cfg.get(field), bool):
             raise DataError(f"eval.{field} must be true or false, got {eval_cfg.get(field)!r}")
     curve = eval_cfg.get("curve")
     if not isinstance(curve, Mapping):
         raise DataError(f"eval.curve must be a mapping {{every, histories_per_action, k, seeds}}, got {curve!r}")
-    for field, low in {"every": 0, "histories_per_action": 1, "k": 2}.items():
-        v = curve.get(field)
-        if not isinstance(v, int) or isinstance(v, bool) or v < low:
-            raise DataError(f"eval.curve.{field} must be an integer >= {low}, got {v!r}")
-    seeds = curve.get("seeds")
-    if not isinstance(seeds, list) or not seeds or any(not isinstance(x, int) or isinstance(x, bool) for x in seeds):
-        raise DataError(f"eval.curve.seeds must be a non-empty list of integers, got {seeds!r}")
+    _check_sizes(curve, "eval.curve", {"every": 0, "histories_per_action": 1, "k": 2})
     if data_cfg is None:
         return
     has_val = bool(data_cfg.get("val"))
