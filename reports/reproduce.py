@@ -63,6 +63,8 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
     if scale not in plan["scales"]:
         raise SpecError(f"unknown scale {scale!r}; reports/reproduce.yaml defines {list(plan['scales'])}")
     sc = plan["scales"][scale]
+    if sc.get("over", "eval") not in OVER:
+        raise SpecError(f"reports/reproduce.yaml: scales.{scale}.over must be one of {list(OVER)}, got {sc['over']!r}")
     groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, scale_tables(plan, scale)))
     return [Job(dict(g), int(seed)) for seed in sc["seeds"] for g in groups]
 
@@ -163,7 +165,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m reports.reproduce", description=__doc__.split("\n")[0])
     p.add_argument("--scale", default="default", help="a scale of reports/reproduce.yaml (smoke, default, paper)")
     p.add_argument("--out", default="reports_out", help="output folder of the tables and figures")
-    p.add_argument("--over", choices=OVER, default="eval", help="what the ± is over (see reports.build)")
+    p.add_argument("--over", choices=OVER, default=None,
+                   help="what the ± is over (see reports.build; default: the scale's `over`, else eval)")
     p.add_argument("--dry-run", action="store_true", help="print the runs that would be made and stop")
     p.add_argument("--jobs", type=int, default=None,
                    help="runs trained at once (default: the scale's `jobs`, else 1), each on cores // jobs threads")
@@ -203,12 +206,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs, dropped = one_per_seed(load_runs(uri, experiment))
     for line in dropped:
         log.warning("%s", line)
-    tables = build_all(specs, runs, sc["datasets"], args.over, 0, scale_tables(plan, args.scale))
+    over = args.over or sc.get("over", "eval")
+    tables = build_all(specs, runs, sc["datasets"], over, 0, scale_tables(plan, args.scale))
     from reports.figures import draw_all
 
-    write_outputs(tables, specs, args.over, out, missing_commands(tables, runs),
+    write_outputs(tables, specs, over, out, missing_commands(tables, runs),
                   lambda folder: draw_all(runs, uri, specs, folder, sc["datasets"]))
-    return finish(jobs, out, args.scale, start)
+    code = 0
+    if sc.get("claims"):  # the paper's claims checked on the same runs: claims.md, claims.csv
+        from reports.claims import main as claims_main
+
+        code = claims_main(["--tracking-uri", uri, "--experiment", experiment, "--out", str(out)])
+    return finish(jobs, out, args.scale, start) or code
 
 
 def finish(jobs: Sequence[Job], out: Path, scale: str, start: float) -> int:

@@ -4,8 +4,10 @@ tables: [table1, table2, table3, table4, table5, table6]
 experiment: "reproduce-{scale}"   # MLflow experiment of the scale's runs (kept apart from ad-hoc runs)
 # Every table scale trains on the whole training split (dataset.val=null), as the paper's tables do:
 # nothing is selected there, so no validation split is held out. A scale may name its own `tables`
-# (the rows it trains), `jobs` (runs at once, each on cores // jobs threads; --jobs overrides) and
-# `report: curves` (python -m reports.curves instead of the tables).
+# (the rows it trains), `jobs` (runs at once, each on cores // jobs threads; --jobs overrides),
+# `over` (what the tables' ± is over: eval | train | both; --over overrides), `claims: true` (also
+# python -m reports.claims on its runs: claims.md) and `report: curves` (python -m reports.curves
+# instead of the tables).
 scales:
   curves:
     description: "learning curves (docs/convergence.md): the rows of Table 2 trained 100 epochs at constant lr with the validation split held out, the validation protocol every 10 epochs"
@@ -17,10 +19,11 @@ scales:
     overrides: [trainer.epochs=100, trainer.epochs_fix=100, trainer.val_every=10, eval.curve.every=10,
                 eval.test=false, trainer.progress=false]
   smoke:
-    description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol, 2 runs at once"
+    description: "CI check of the whole pipeline: the default preset, 2 tiny epochs, the quick protocol, 2 runs at once, the claims"
     datasets: [synthetic]
     seeds: [0]
     jobs: 2
+    claims: true
     overrides: [dataset.val=null, trainer=debug, eval=quick, dataset.classifier.epochs=1,
                 dataset.classifier.epochs_fix=0, dataset.classifier.steps_per_epoch=2]
   default:
@@ -33,6 +36,8 @@ scales:
     datasets: [synthetic]
     seeds: [0, 1, 2]
     jobs: 2
+    over: both
+    claims: true
     overrides: [dataset.val=null, trainer=converged, eval.diagnostics=false, trainer.progress=false]
   paper:
     description: "the GRAB-, NTU- and BABEL-like presets, 3 training seeds (many hours on 2 cores)"

@@ -19,7 +19,7 @@ from reports.aggregate import aggregate, describe_over
 from reports.build import build_all, main, write_outputs
 from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
-from reports.reproduce import load_plan
+from reports.reproduce import load_plan, plan_jobs
 from reports.runs import load_runs, one_per_seed
 from reports.tables import SpecError, build_table, load_specs
 
@@ -344,6 +344,12 @@ def test_bad_specs_fail_with_one_clear_error(store: tuple[str, pd.DataFrame], sp
     with pytest.raises(SpecError, match="matches 2 groups"):
         build_table("t", {**ambiguous, "tables": {"t": {**ambiguous["tables"]["t"], "filter":
                                                          {"method": "wat", "ablation": "both"}}}}, runs, ["synthetic"])
+    # a reproduction scale's `over` is checked before any run trains
+    plan = load_plan()
+    assert plan["scales"]["converged"]["over"] == "both" and len(plan_jobs(specs, plan, "converged")) == 39
+    plan["scales"]["smoke"]["over"] = "seeds"
+    with pytest.raises(SpecError, match="scales.smoke.over must be one of \\['eval', 'train', 'both'\\], got 'seeds'"):
+        plan_jobs(specs, plan, "smoke")
 
 
 # --- LaTeX, figures, command line ---------------------------------------------------------------------------------
@@ -429,8 +435,13 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     t2 = (tmp_path / "rep" / "table2.md").read_text()
     assert "—" not in t2 and "Ours (RNN)" in t2 and (tmp_path / "rep" / "missing.txt").read_text() == ""
     assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()
-    again = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    # the scale's `claims: true`: the paper's claims checked on the same runs, one row per comparison
+    claims = pd.read_csv(tmp_path / "rep" / "claims.csv")
+    assert len(claims) == 17 and set(claims["verdict"]) <= {"holds", "does not hold", "mixed"}
+    again = subprocess.run([*cmd, "--over", "train"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=300)
     # nothing retrained: every run (in the scale's two worker processes) says so; the seconds are a worker's
     # first imports at most
     assert again.returncode == 0 and again.stderr.count("not retrained") == 13, again.stderr[-3000:]
     assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 30
+    assert "over 1 training seed (each averaged over" in (tmp_path / "rep" / "table2.md").read_text()  # --over train
