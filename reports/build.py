@@ -24,7 +24,7 @@ import pandas as pd
 from reports.aggregate import OVER
 from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
-from reports.runs import load_runs, one_per_seed
+from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds
 from reports.tables import SpecError, Table, build_table, load_specs
 
 log = logging.getLogger("reports")
@@ -138,6 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--specs", default=None, help="table spec file (default: reports/tables.yaml)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--include-sweeps", action="store_true", help="also use sweep trials (tag 'study')")
+    p.add_argument("--seeds", default=None, help="comma-separated training seeds to use (default: all)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     uri, experiment = default_tracking()
@@ -146,7 +147,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     experiment = args.experiment or experiment
     try:
         specs = load_specs(args.specs)
-        runs, dropped = one_per_seed(load_runs(uri, experiment, args.include_sweeps))
+        runs, dropped = one_per_seed(only_seeds(load_runs(uri, experiment, args.include_sweeps),
+                                                parse_seeds(args.seeds)))
         for line in dropped:
             log.warning("%s", line)
         datasets = args.datasets.split(",") if args.datasets else None

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from reports.runs import load_runs, one_per_seed, select_runs
+from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds, select_runs
 
 log = logging.getLogger("reports")
 
@@ -139,13 +139,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--tracking-uri", default=None, help="MLflow store (default: the one python -m wat.run logs to)")
     p.add_argument("--experiment", default="reproduce-converged", help="MLflow experiment of the runs")
     p.add_argument("--out", default="reports_out", help="output folder (claims.md, claims.csv)")
+    p.add_argument("--seeds", default=None, help="comma-separated training seeds to use (default: all)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     from reports.build import default_tracking
 
     uri = args.tracking_uri or default_tracking()[0]
     try:
-        runs, _ = one_per_seed(load_runs(uri, args.experiment))
+        runs, _ = one_per_seed(only_seeds(load_runs(uri, args.experiment), parse_seeds(args.seeds)))
         table = check_claims(runs, load_claims())
     except (LookupError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -6,14 +6,16 @@ finished training runs: multirun/study parent runs (no ``dataset`` tag), evaluat
 given checkpoint (tag ``checkpoint``), a multirun's pointers to runs that had already finished (tag
 ``cached``: the run they point at is listed itself) and, unless asked for, sweep trials (tag ``study``:
 their loss weights vary) are left out. ``one_per_seed`` keeps the
-newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped.
+newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped;
+``only_seeds`` keeps the runs of some training seeds (e.g. the seeds a partial reproduction has
+finished for every row).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 
 import pandas as pd
@@ -96,6 +98,28 @@ def one_per_seed(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     dropped = [f"run {r['run_id']} ({', '.join(str(r[k]) for k in keys)}): an older run of the same seed, ignored"
                for _, r in ordered[dup].iterrows()]
     return ordered[~dup].sort_values("start_time").reset_index(drop=True), dropped
+
+
+def parse_seeds(text: str | None) -> list[int] | None:
+    """``--seeds 0,1`` as ``[0, 1]`` (None: every seed).
+
+    Raises:
+        ValueError: a value that is not a comma-separated list of integers (one line naming the fix).
+    """
+    if text is None:
+        return None
+    try:
+        return [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--seeds must be comma-separated training seeds (e.g. 0,1), got {text!r}") from None
+
+
+def only_seeds(runs: pd.DataFrame, seeds: Sequence[int] | None) -> pd.DataFrame:
+    """The rows of ``runs`` whose training seed (tag ``seed``) is one of ``seeds`` (None: all of them)."""
+    if seeds is None or runs.empty:
+        return runs
+    keep = runs["tags.seed"].astype("str").isin({str(s) for s in seeds})
+    return runs[keep].reset_index(drop=True)
 
 
 def download_artifact(uri: str, run_id: str, path: str, dst: str) -> str:

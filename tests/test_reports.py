@@ -20,7 +20,7 @@ from reports.build import build_all, main, write_outputs
 from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
 from reports.reproduce import load_plan, plan_jobs
-from reports.runs import load_runs, one_per_seed
+from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds
 from reports.tables import SpecError, build_table, load_specs
 
 GOLDEN = Path(__file__).with_name("golden") / "reports"
@@ -142,6 +142,26 @@ def test_aggregate_over_eval_train_and_both_by_hand(store: tuple[str, pd.DataFra
     assert aggregate(g, "no_such_metric", "eval") is None
     with pytest.raises(ValueError, match="over must be"):
         aggregate(g, "acc", "seeds")
+
+
+def test_only_seeds_keeps_the_chosen_training_seeds(store: tuple[str, pd.DataFrame], tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture) -> None:
+    uri, runs = store
+    g = _group(runs, dataset="synthetic", method="wat", backbone="rnn", ablation="both")
+    # seed 1 alone: its evaluation seeds' values b + 1 and b + 1.2 (the by-hand values above)
+    st = aggregate(only_seeds(g, parse_seeds("1")), "acc", "eval")
+    assert (st.mean, st.std, st.n) == pytest.approx((50.0 + 0.5 * 3 + 1.1, 0.1, 2))
+    assert only_seeds(g, None) is g and len(only_seeds(g, [0, 1])) == 2 and only_seeds(g, [7]).empty
+    with pytest.raises(ValueError, match="--seeds must be comma-separated training seeds"):
+        parse_seeds("0,one")
+    # through the command line: the caption counts one training seed
+    out = tmp_path / "one"
+    assert main(["--tracking-uri", uri, "--experiment", "fixture", "--out", str(out), "--no-figures", "--seeds", "1",
+                 "--tables", "table2"]) == 0
+    assert "(averaged over 1 training seed)" in (out / "table2.md").read_text()
+    assert main(["--tracking-uri", uri, "--experiment", "fixture", "--out", str(out), "--seeds", "x"]) == 1
+    assert capsys.readouterr().err.strip().splitlines()[-1] == \
+        "error: --seeds must be comma-separated training seeds (e.g. 0,1), got 'x'"
 
 
 def test_aggregate_refuses_runs_evaluated_on_different_seeds() -> None:
