@@ -56,11 +56,13 @@ claims:
       - {method: wat, ablation: no_padding, backbone: transformer}
       - {method: wat, ablation: no_weakly_sup, backbone: transformer}
   - id: no_padding_does_not_stop
-    source: "Fig. 5b: without padding the trajectories do not converge to a static pose (share of samples that stop before the horizon)"
+    # the paper (Sec. 4.4, Fig. 5b): without padding the trajectories are occasionally unstable (RNN) or do
+    # not converge to a static pose (Transformer); the second is the one a metric measures
+    source: "Fig. 5b: without padding the Transformer-based model's trajectories do not converge to a static pose (share of samples that stop before the horizon)"
     metric: stopped
     relation: ">"
-    a: {method: wat, ablation: both, backbone: rnn}
-    b: [{method: wat, ablation: no_padding, backbone: rnn}]
+    a: {method: wat, ablation: both, backbone: transformer}
+    b: [{method: wat, ablation: no_padding, backbone: transformer}]
   - id: no_weakly_sup_less_diverse
     source: "Table 5: without weakly-sup the models often fail to produce diverse future motions (Div_w)"
     metric: div_w
