@@ -69,6 +69,12 @@ claims:
     relation: ">"
     a: {method: wat, ablation: both, backbone: rnn}
     b: [{method: wat, ablation: no_weakly_sup, backbone: rnn}]
+  - id: no_weakly_sup_less_diverse_tran
+    source: "Table 5: ... the same for the Transformer-based model (Div_w)"
+    metric: div_w
+    relation: ">"
+    a: {method: wat, ablation: both, backbone: transformer}
+    b: [{method: wat, ablation: no_weakly_sup, backbone: transformer}]
   - id: no_weakly_sup_tran_collapses
     source: "Table 5: without weakly-sup the Transformer-based model suffers from mode collapse (Div below half of w/ both)"
     metric: div
