@@ -457,7 +457,9 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()
     # the scale's `claims: true`: the paper's claims checked on the same runs, one row per comparison
     claims = pd.read_csv(tmp_path / "rep" / "claims.csv")
-    assert len(claims) == 18 and set(claims["verdict"]) <= {"holds", "does not hold", "mixed"}
+    assert len(claims) == 18 and set(claims["verdict"]) <= {"holds", "does not hold", "mixed", "no runs"}
+    # eval=quick chains 2 steps: only Table 4's step-5 comparison lacks its metric
+    assert claims.loc[claims["verdict"] == "no runs", "a"].str.startswith("step5_acc").all()
     again = subprocess.run([*cmd, "--over", "train"], cwd=tmp_path, env=env, capture_output=True, text=True,
                            timeout=300)
     # nothing retrained: every run (in the scale's two worker processes) says so; the seconds are a worker's
