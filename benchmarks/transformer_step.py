@@ -29,9 +29,9 @@ from wat.rng import torch_global_seed
 from wat.run import load_data, prepare
 
 
-def make_step(dropout: float, threads: int) -> Callable[[], None]:
+def make_step(dropout: float) -> Callable[[], None]:
     """One optimizer step of the default WAT-Transformer with ``dropout`` on a fixed batch."""
-    cfg = compose_config(["backbone=transformer", f"backbone.net.dropout={dropout}", f"trainer.threads={threads}"])
+    cfg = compose_config(["backbone=transformer", f"backbone.net.dropout={dropout}"])
     cfg, resolved, _ = prepare(cfg)
     data = load_data(resolved["dataset"], resolved["paths"]["data_dir"])
     with torch_global_seed(0):
@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    steps = {p: make_step(p, args.threads) for p in args.dropout}
+    steps = {p: make_step(p) for p in args.dropout}
     for step in steps.values():
         for _ in range(2):
             step()

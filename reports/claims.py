@@ -147,15 +147,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     uri = args.tracking_uri or default_tracking()[0]
     try:
         runs, _ = one_per_seed(only_seeds(load_runs(uri, args.experiment), parse_seeds(args.seeds)))
-        table = check_claims(runs, load_claims())
     except (LookupError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    if table.empty:
-        print(f"error: {uri}: experiment {args.experiment!r} has no finished run of any claim's groups",
-              file=sys.stderr)
+    return write_claims(runs, Path(args.out), f"{uri}: experiment {args.experiment!r}")
+
+
+def write_claims(runs: pd.DataFrame, out: Path, where: str) -> int:
+    """Check every claim on ``runs`` (``load_runs`` rows, one per seed) and write ``claims.csv`` and
+    ``claims.md`` into ``out``; returns the exit status (1, one line on stderr and nothing written when
+    the claims are malformed or no run belongs to any claim's groups; ``where`` names the runs' source)."""
+    try:
+        table = check_claims(runs, load_claims())
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 1
-    out = Path(args.out)
+    if table.empty:
+        print(f"error: {where} has no finished run of any claim's groups", file=sys.stderr)
+        return 1
     out.mkdir(parents=True, exist_ok=True)
     table.to_csv(out / "claims.csv", index=False)
     (out / "claims.md").write_text(to_markdown(table))
@@ -163,7 +172,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.info("%d comparisons: %s", n, verdict)
     log.info("claims: %s", out / "claims.md")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

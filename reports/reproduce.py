@@ -63,7 +63,7 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
     if scale not in plan["scales"]:
         raise SpecError(f"unknown scale {scale!r}; reports/reproduce.yaml defines {list(plan['scales'])}")
     sc = plan["scales"][scale]
-    if sc.get("over", "eval") not in OVER:
+    if scale_over(plan, scale) not in OVER:
         raise SpecError(f"reports/reproduce.yaml: scales.{scale}.over must be one of {list(OVER)}, got {sc['over']!r}")
     groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, scale_tables(plan, scale)))
     return [Job(dict(g), int(seed)) for seed in sc["seeds"] for g in groups]
@@ -72,6 +72,11 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
 def scale_tables(plan: Mapping[str, Any], scale: str) -> list[str]:
     """The tables a scale's runs fill: its own ``tables`` list, else the plan's."""
     return list(plan["scales"][scale].get("tables", plan["tables"]))
+
+
+def scale_over(plan: Mapping[str, Any], scale: str) -> str:
+    """What a scale's tables' ± is over: its own ``over``, else ``eval``."""
+    return str(plan["scales"][scale].get("over", "eval"))
 
 
 def run_job(job: Job, base: Sequence[str], experiment: str, parent: str, threads: int | None) -> Job:
@@ -206,7 +211,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs, dropped = one_per_seed(load_runs(uri, experiment))
     for line in dropped:
         log.warning("%s", line)
-    over = args.over or sc.get("over", "eval")
+    over = args.over or scale_over(plan, args.scale)
     tables = build_all(specs, runs, sc["datasets"], over, 0, scale_tables(plan, args.scale))
     from reports.figures import draw_all
 
@@ -214,9 +219,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                   lambda folder: draw_all(runs, uri, specs, folder, sc["datasets"]))
     code = 0
     if sc.get("claims"):  # the paper's claims checked on the same runs: claims.md, claims.csv
-        from reports.claims import main as claims_main
+        from reports.claims import write_claims
 
-        code = claims_main(["--tracking-uri", uri, "--experiment", experiment, "--out", str(out)])
+        code = write_claims(runs, out, f"{uri}: experiment {experiment!r}")
     return finish(jobs, out, args.scale, start) or code
 
 
