@@ -257,3 +257,42 @@ def test_classify_restores_mode_and_casts() -> None:
     assert feats.dtype == torch.float64 and feats.shape == (5, 12) and logits.shape == (5, 3)
     empty_f, empty_l = classify(model, motion[:0], torch.zeros(0, dtype=torch.long), batch=2)
     assert empty_f.shape == (0, 12) and empty_l.shape == (0, 3)
+
+
+def test_trained_classifier_ignores_the_process_thread_count(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A classifier this project trains is trained and its GT features computed on CLASSIFIER_THREADS
+    threads whatever the process's count (a seeded classifier trained on 1 and on 2 threads is a different
+    network, docs/evaluation.md), and the process's count is restored afterwards."""
+    from conftest import FAST, resolved
+
+    from wat import eval_classifier as ec
+    from wat.config import compose_config
+    from wat.run import load_data
+    from wat.tracking import NullTracker
+
+    seen: dict[str, list[int]] = {"train": [], "features": []}
+    real_train, real_features = ec.train_classifier, ec._gt_features
+
+    def train(*a: object, **k: object) -> list[float]:
+        seen["train"].append(torch.get_num_threads())
+        return real_train(*a, **k)
+
+    def features(*a: object, **k: object) -> object:
+        seen["features"].append(torch.get_num_threads())
+        return real_features(*a, **k)
+
+    monkeypatch.setattr(ec, "train_classifier", train)
+    monkeypatch.setattr(ec, "_gt_features", features)
+    cfg = compose_config([*FAST, f"paths.data_dir={tmp_path / 'data'}", f"paths.output_dir={tmp_path / 'out'}"])
+    data_cfg = resolved(cfg, "dataset")
+    data = load_data(data_cfg, str(tmp_path / "data"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        for _ in range(2):  # trains it, then reads the cached one (GT features only)
+            ec.load_eval_classifier(data_cfg, data.train, data.test, str(tmp_path / "out"), False, NullTracker())
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert seen["train"] == [ec.CLASSIFIER_THREADS] == [1]
+    assert seen["features"] == [1] * 4  # train and test, once when trained and once from the cache

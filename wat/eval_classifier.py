@@ -37,13 +37,20 @@ from wat.files import atomic_write, exclusive
 from wat.metrics import accuracy, feature_statistics
 from wat.models.classifier import ActionClassifier, classify, load_gt_statistics
 from wat.readers import read_torch
-from wat.rng import derive_seed, torch_global_seed
+from wat.rng import derive_seed, torch_global_seed, torch_threads
 from wat.train import adam_with_schedule, check_finite
 
 log = logging.getLogger(__name__)
 
 BatchSampler = Callable[[np.random.Generator], tuple[Tensor, Tensor, Tensor]]
 """``rng -> (motion (B, T, D), stop (B,) int64, label (B,) int64)``: one training batch of the classifier."""
+
+CLASSIFIER_THREADS = 1
+"""torch threads a classifier this project trains is trained and its GT features computed on, whatever the
+process's count. Training is seeded, but its float sums depend on the thread count and 100 epochs amplify
+the last-bit differences into a different network (docs/evaluation.md); every Acc and FID is measured with
+it, so it must not depend on the cores of the job that happened to train it first. On one thread the same
+torch build gives the same classifier on any machine of the same instruction set."""
 
 
 @dataclass
@@ -263,13 +270,14 @@ def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, tes
         else:
             folder.mkdir(parents=True, exist_ok=True)
             log.info("training the evaluation classifier for %s (cached afterwards in %s)", data_cfg["name"], folder)
-            losses = train_classifier(model, gt_batches(train, max_len, int(settings["batch_size"])),
-                                      epochs=int(settings["epochs"]), epochs_fix=int(settings["epochs_fix"]),
-                                      steps_per_epoch=int(settings["steps_per_epoch"]), lr=float(settings["lr"]),
-                                      seed=int(settings["seed"]), progress=False)
-            acc = {}
-            for split, d in (("train", train), ("test", test)):
-                feats[split], acc[split] = _gt_features(model, d, max_len)
+            with torch_threads(CLASSIFIER_THREADS):
+                losses = train_classifier(model, gt_batches(train, max_len, int(settings["batch_size"])),
+                                          epochs=int(settings["epochs"]), epochs_fix=int(settings["epochs_fix"]),
+                                          steps_per_epoch=int(settings["steps_per_epoch"]), lr=float(settings["lr"]),
+                                          seed=int(settings["seed"]), progress=False)
+                acc = {}
+                for split, d in (("train", train), ("test", test)):
+                    feats[split], acc[split] = _gt_features(model, d, max_len)
             info = {"dataset": data_cfg["name"], "fingerprint": fp, "final_loss": losses[-1],
                     "train_accuracy": acc["train"], "test_accuracy": acc["test"]}
             atomic_write(ck, partial(torch.save, {"model": model.state_dict(), "info": info,
@@ -280,9 +288,10 @@ def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, tes
             log.info("classifier trained: train acc %.1f %%, test acc %.1f %%", info["train_accuracy"],
                      info["test_accuracy"])
     gt = {}
-    for split, d in (("train", train), ("test", test)):
-        f = feats[split] if split in feats else _gt_features(model, d, max_len)[0]
-        gt[split] = feature_statistics(f, centered=centered)
+    with torch_threads(CLASSIFIER_THREADS):  # the same GT statistics as the run that trained it
+        for split, d in (("train", train), ("test", test)):
+            f = feats[split] if split in feats else _gt_features(model, d, max_len)[0]
+            gt[split] = feature_statistics(f, centered=centered)
     tracker.log_metrics({"classifier_test_acc": info["test_accuracy"], "classifier_train_acc": info["train_accuracy"]})
     return EvalClassifier(model, gt, centered, {"source": str(ck), **info})
 

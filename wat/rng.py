@@ -43,3 +43,22 @@ def torch_global_seed(seed: int) -> Iterator[None]:
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         yield
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block on ``n`` torch intra-op threads; restore the previous count on exit.
+
+    Not randomness, but the other input a seeded float computation's result depends on: the thread count
+    sets how sums are split, and a training run amplifies the last-bit differences (see
+    :data:`wat.eval_classifier.CLASSIFIER_THREADS`).
+
+    Args:
+        n: the thread count inside the block.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
