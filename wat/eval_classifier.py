@@ -147,10 +147,10 @@ def train_classifier(model: ActionClassifier, sample_batch: BatchSampler, *, epo
     return losses
 
 
-CLASSIFIER_VERSION = 2
+CLASSIFIER_VERSION = 3
 """Part of the cache key: bump it whenever a code change alters the trained classifier, so that no
 classifier trained by older code is reused from a cache (docs/convergence.md: the numbers that
-changed between README versions)."""
+changed between README versions). 3: trained on :data:`CLASSIFIER_THREADS` threads."""
 
 
 def fingerprint(train: MotionDataset, test: MotionDataset, settings: Mapping[str, Any]) -> str:
