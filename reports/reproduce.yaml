@@ -32,7 +32,7 @@ scales:
     seeds: [0]
     overrides: [dataset.val=null]
   converged:
-    description: "every row of Tables 2-6 trained to its validation plateau (trainer=converged), 3 training seeds, 2 runs at once (docs/convergence.md: about 1 h per seed, 3 h in all on 2 cores)"
+    description: "every row of Tables 2-6 trained to its validation plateau (trainer=converged), 3 training seeds, 2 runs at once (docs/convergence.md: 149 min for the 39 jobs on 2 cores)"
     datasets: [synthetic]
     seeds: [0, 1, 2]
     jobs: 2
