@@ -267,6 +267,7 @@ def test_trained_classifier_ignores_the_process_thread_count(tmp_path: Path, mon
 
     from wat import eval_classifier as ec
     from wat.config import compose_config
+    from wat.rng import torch_threads
     from wat.run import load_data
     from wat.tracking import NullTracker
 
@@ -286,13 +287,9 @@ def test_trained_classifier_ignores_the_process_thread_count(tmp_path: Path, mon
     cfg = compose_config([*FAST, f"paths.data_dir={tmp_path / 'data'}", f"paths.output_dir={tmp_path / 'out'}"])
     data_cfg = resolved(cfg, "dataset")
     data = load_data(data_cfg, str(tmp_path / "data"))
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    try:
+    with torch_threads(2):
         for _ in range(2):  # trains it, then reads the cached one (GT features only)
             ec.load_eval_classifier(data_cfg, data.train, data.test, str(tmp_path / "out"), False, NullTracker())
             assert torch.get_num_threads() == 2
-    finally:
-        torch.set_num_threads(before)
     assert seen["train"] == [ec.CLASSIFIER_THREADS] == [1]
     assert seen["features"] == [1] * 4  # train and test, once when trained and once from the cache
