@@ -141,6 +141,11 @@ def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
     return RunData(training_split, train, val, test, sampler, val_sampler)
 
 
+def splits_of(data: RunData) -> dict[str, MotionDataset]:
+    """The splits a reference predictor may read (:meth:`wat.models.predictor.Predictor.attach`)."""
+    return {"train": data.train, "test": data.test, **({"val": data.val} if data.val is not None else {})}
+
+
 def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.ndarray], test: MotionDataset) -> Path:
     """Write the figure artifact atomically (float32, compressed); returns ``path``."""
     arrays = {**{f"groups_{k}": v for k, v in groups.items()},
@@ -312,6 +317,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
     official_files(data_cfg)  # the official classifier's files: checked before training, not after
     with torch_global_seed(int(cfg.seed)):  # parameter initialisation draws from torch's global generator
         model = instantiate(cfg.method.model)
+    model.attach(splits_of(data))
     meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
             "horizon": data.sampler.horizon, "train_sequences": len(data.train),
             "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test),
@@ -339,6 +345,10 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype, trainer.device)
             rdir.mkdir(parents=True, exist_ok=True)
             fit = {"final": {}}
+        elif not model.learns:  # a reference predictor: nothing to train, no checkpoint
+            model.to(device=trainer.device, dtype=trainer.dtype)
+            rdir.mkdir(parents=True, exist_ok=True)
+            fit = {"final": {}}
         else:
             every = int(eval_cfg["curve"]["every"]) if data.val is not None else 0
             probe = curve_probe(data, eval_cfg, data_cfg, trainer.dtype, classifier, stop_fn) if every else None
@@ -359,7 +369,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         # per-epoch training values were logged by the trainer
         tracker.log_metrics(scores, step=0 if evaluate_only else trainer.epochs)
         metrics = {**{k: float(v) for k, v in fit["final"].items() if k != "epoch"}, **scores}
-        if not evaluate_only:
+        if not evaluate_only and model.learns:
             tracker.log_artifact(rdir / CHECKPOINT)
         if samples is not None:
             tracker.log_artifact(samples)
@@ -476,7 +486,11 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     data = load_data(data_cfg, paths["data_dir"])
     with torch_global_seed(int(cfg.seed)):
         model = instantiate(cfg.method.model)
-    load_weights(model, rdir / CHECKPOINT, resolved, trainer.dtype, trainer.device)
+    model.attach(splits_of(data))
+    if model.learns:
+        load_weights(model, rdir / CHECKPOINT, resolved, trainer.dtype, trainer.device)
+    else:
+        model.to(device=trainer.device, dtype=trainer.dtype)
     classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
                                       eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device,
                                       file_share(tr, paths["output_dir"]))

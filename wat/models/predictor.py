@@ -7,10 +7,12 @@ which method it is.  Hydra's ``_target_`` picks the class.
 from __future__ import annotations
 
 import abc
+from collections.abc import Mapping
 
 import torch
 from torch import Tensor, nn
 
+from wat.data.dataset import MotionDataset
 from wat.types import MotionBatch
 
 
@@ -23,9 +25,23 @@ class Predictor(nn.Module, abc.ABC):
     Attributes:
         fixed_k: None, or the only number of samples :meth:`sample` can draw (DLow's mapping network
             produces exactly K codes); evaluators that need fewer draw ``fixed_k`` and keep the first.
+        learns: False for the reference predictors (``baselines/reference.py``: GT oracle, label-blind
+            continuation, nearest training neighbour), which are not trained: a run builds them, gives them
+            their data (:meth:`attach`) and evaluates them; no trainer, no checkpoint.
+        reference: True for a sanity row of the tables (never ranked against the methods).
     """
 
     fixed_k: int | None = None
+    learns: bool = True
+    reference: bool = False
+
+    def attach(self, splits: Mapping[str, MotionDataset]) -> None:
+        """Give a reference predictor the data it reads instead of learning (learned methods ignore it).
+
+        Called once by the run before any evaluation, with the splits ``train`` (what a method trains on),
+        ``val`` (if any) and ``test``. Only the GT oracle reads an evaluated split (the futures of its own
+        histories: that is its definition); the others read ``train`` only.
+        """
 
     @abc.abstractmethod
     def loss(self, batch: MotionBatch, generator: torch.Generator | None) -> tuple[Tensor, dict[str, Tensor]]:
