@@ -72,14 +72,9 @@ class EvalClassifier:
 
 def gt_motions(dataset: MotionDataset, max_len: int) -> tuple[Tensor, Tensor, Tensor]:
     """Every GT sequence padded to ``max_len`` (last pose repeated) ``(N, max_len, D)``, its last frame ``(N,)``
-    and its label ``(N,)``."""
-    motions, stops, labels = [], [], []
-    for ai, a in enumerate(dataset.actions):
-        for s in dataset.sequences[a]:
-            motions.append(np.concatenate([s, np.repeat(s[-1:], max_len - len(s), axis=0)]))
-            stops.append(len(s) - 1)
-            labels.append(ai)
-    return torch.from_numpy(np.stack(motions)), torch.tensor(stops), torch.tensor(labels)
+    and its label ``(N,)`` (:meth:`wat.data.dataset.MotionDataset.padded` as tensors)."""
+    motion, end, label = dataset.padded(max_len)
+    return torch.from_numpy(motion), torch.from_numpy(end), torch.from_numpy(label)
 
 
 def gt_batches(dataset: MotionDataset, max_len: int, batch: int) -> BatchSampler:

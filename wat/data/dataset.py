@@ -243,3 +243,23 @@ class MotionDataset:
     def lengths(self) -> dict[str, np.ndarray]:
         """Sequence lengths per action."""
         return {a: np.array([len(s) for s in seqs]) for a, seqs in self.sequences.items()}
+
+    def padded(self, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every sequence followed by its last pose repeated up to ``length`` frames, actions in order.
+
+        What a perfect prediction of the whole sequence looks like once it has come to rest (the static
+        frames training adds as padding P), so the classifier, its GT statistics and the GT oracle of the
+        stop criterion all read the same arrays.
+
+        Returns:
+            ``(N, length, D)`` float32 motions, ``(N,)`` int64 index of each one's recorded last frame,
+            ``(N,)`` int64 action labels.
+
+        Raises:
+            ValueError: a sequence is longer than ``length``.
+        """
+        seqs = [(ai, s) for ai, a in enumerate(self.actions) for s in self.sequences[a]]
+        if max(len(s) for _, s in seqs) > length:
+            raise ValueError(f"{self.path}: a sequence is longer than {length} frames")
+        motion = np.stack([np.concatenate([s, np.repeat(s[-1:], length - len(s), axis=0)]) for _, s in seqs])
+        return motion, np.array([len(s) - 1 for _, s in seqs]), np.array([ai for ai, _ in seqs])

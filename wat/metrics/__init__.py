@@ -10,22 +10,25 @@ from wat.metrics.diversity import diversity, diversity_dtw
 from wat.metrics.dtw import dtw, dtw_fastdtw
 from wat.metrics.fid import feature_statistics, frechet_distance
 from wat.metrics.stats import ci95, format_mean_std, mean_std
-from wat.metrics.stop import stop_frames, stop_lengths, window_variance
+from wat.metrics.stop import calibrate_threshold, end_errors, stop_frames, stop_lengths, threshold_grid, window_variance
 
 __all__ = [
     "accuracy",
     "ade",
     "ade_dtw",
+    "calibrate_threshold",
     "ci95",
     "diversity",
     "diversity_dtw",
     "dtw",
     "dtw_fastdtw",
+    "end_errors",
     "feature_statistics",
     "format_mean_std",
     "frechet_distance",
     "mean_std",
     "stop_frames",
     "stop_lengths",
+    "threshold_grid",
     "window_variance",
 ]

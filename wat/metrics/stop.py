@@ -12,10 +12,11 @@ differs from the paper's notation in three details that this module reproduces e
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
-__all__ = ["stop_lengths", "stop_frames", "window_variance"]
+__all__ = ["calibrate_threshold", "end_errors", "stop_lengths", "stop_frames", "threshold_grid", "window_variance"]
 
 _ROWS = 4
 
@@ -87,3 +88,61 @@ def stop_lengths(stop: Tensor, t_his: int) -> Tensor:
         ``(...)`` int64 future lengths ``ℓ = j* − t_his + 1``.
     """
     return stop.to(torch.int64) - t_his + 1
+
+
+def end_errors(motion: Tensor, end: Tensor, window: int, threshold: float, min_len: int) -> Tensor:
+    """Signed error of eq. 8 on motions whose true end is known: ``j* − end`` (the GT oracle of the stop).
+
+    The ground truth passes its own protocol when its stop frame is its recorded last frame: a GT
+    sequence followed by static frames (what a perfect prediction is) should stop at ``end``, neither
+    inside the motion (negative: a hold or a slow settle below δ) nor after it (positive cannot happen
+    once ``window`` static frames follow: their ``v_j`` is 0).
+
+    Args:
+        motion: ``(B, T, D)`` full timeline, each row its sequence followed by its last pose repeated
+            (at least ``window`` static frames after ``end``).
+        end: ``(B,)`` int index of each row's recorded last frame.
+        window, threshold, min_len: as :func:`stop_frames`.
+
+    Returns:
+        ``(B,)`` int64 ``stop_frames(...) − end``.
+    """
+    return stop_frames(motion, window, threshold, min_len) - end.to(torch.int64)
+
+
+def threshold_grid() -> np.ndarray:
+    """The candidate ``δ`` of :func:`calibrate_threshold`: 129 values, geometric from 1e-4 to 1 (32 per decade)."""
+    return np.geomspace(1e-4, 1.0, 129)
+
+
+def calibrate_threshold(motion: Tensor, end: Tensor, window: int, min_len: int, grid: np.ndarray,
+                        tolerance: int) -> tuple[float, float]:
+    """The ``δ`` of ``grid`` whose eq.-8 stop lands nearest the recorded ends (``dataset.stop.threshold: auto``).
+
+    Maximises the share of rows with ``|j* − end| <= tolerance``; ties go to the smallest mean
+    ``|j* − end|``, then to the larger ``δ`` (the stop is then least sensitive to sensor noise).
+    Run on the *training* GT only (the test split is for final numbers).
+
+    Args:
+        motion, end: as :func:`end_errors`.
+        window, min_len: as :func:`stop_frames`.
+        grid: ``(G,)`` candidate thresholds (e.g. :func:`threshold_grid`).
+        tolerance: frames either side of ``end`` that count as a correct stop.
+
+    Returns:
+        ``(δ, share)``: the chosen threshold and its share of rows within ``tolerance``.
+    """
+    v = window_variance(motion, window)  # (B, T), computed once for every candidate
+    t = motion.shape[1]
+    j = torch.arange(t, device=motion.device)
+    allowed = j >= min_len - 1  # (T,)
+    best: tuple[float, float, float] | None = None  # (share, -mean |err|, δ)
+    for delta in grid.tolist():
+        cand = (v < delta) & allowed
+        stop = torch.where(cand, j, torch.full_like(j, t - 1)).min(dim=1).values
+        err = (stop - end.to(torch.int64)).abs().double()
+        key = (float((err <= tolerance).double().mean()), -float(err.mean()), float(delta))
+        if best is None or key > best:
+            best = key
+    assert best is not None, "empty grid"
+    return best[2], best[0]
