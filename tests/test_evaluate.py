@@ -92,8 +92,7 @@ class ScriptedCVAE(Scripted):
 
 def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionDataset,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_prior`` is ``acc`` of the GT-label
-    samples; ``diag_acc_posterior`` decodes the posterior of the GT future, shaped as the training sampler
+    """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_posterior`` decodes the posterior of the GT future, shaped as the training sampler
     shapes a true continuation. A classifier that hits iff it reads an even frame index makes each value
     computable by hand; a method without an encoder reports no posterior value."""
     import wat.evaluate as ev
@@ -116,7 +115,7 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
     want_gt = np.repeat(4 + gt_len, n_act * k)
     np.testing.assert_array_equal(torch.cat([st for _, st in at_gt]).numpy(), want_gt)
     assert m["acc_gtlen"] == pytest.approx(100.0 * np.mean(want_gt % 2 == 0))
-    assert m["diag_acc_prior"] == 100.0 and m["diag_acc_other_labels"] == 100.0
+    assert m["acc_own"] == 100.0 and m["acc_other"] == 100.0
     stops_post = torch.cat([st for _, st in post]).numpy()
     assert m["diag_acc_posterior"] == pytest.approx(100.0 * np.mean(stops_post % 2 == 0))
     assert m["diag_pred_len_posterior"] == pytest.approx(np.mean(stops_post - 5 + 1))
@@ -131,9 +130,47 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
         assert int(torch.cat([pb.action for pb in model.posterior_batches])[j]) == ai
     reads.clear()
     m2, _ = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=object())
-    assert "diag_acc_posterior" not in m2 and m2["diag_acc_prior"] == 100.0
+    assert "diag_acc_posterior" not in m2 and m2["acc_own"] == 100.0
     assert {k: v for k, v in m2.items() if not k.startswith("diag")} == \
         {k: v for k, v in m.items() if not k.startswith("diag")}  # the diagnostics draw from their own streams
+
+
+def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionDataset,
+                                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    """``acc_own`` counts the samples drawn with the history's GT label, ``acc_other`` the rest, diagnostics on
+    or off. (1) A classifier that recognises the history's action whatever follows it ('a' starts below 2.5,
+    'b' at 5) against a label-ignoring predictor: every own-label sample hits, no other-label one does.
+    (2) Random hits: the split read by hand from the protocol's layout (history-major, label, then sample)."""
+    import wat.evaluate as ev
+
+    def history_reader(classifier, motion, stop, label):  # noqa: ANN001, ANN202
+        return torch.zeros(len(stop), 1), (motion[:, 0, 0] > 2.5).long() == label
+
+    monkeypatch.setattr(ev, "_classify_at_stop", history_reader)
+    monkeypatch.setattr(ev, "_distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    for diagnostics in (True, False):
+        m, _ = evaluate_seed(Scripted(move=12), test_split, {**EV, "diagnostics": diagnostics}, DS, 0,
+                             torch.float64, classifier=object())
+        assert (m["acc_own"], m["acc_other"], m["acc"]) == (100.0, 0.0, 50.0)
+    coin = torch.Generator().manual_seed(0)
+    drawn: list[torch.Tensor] = []
+
+    def random_hits(classifier, motion, stop, label):  # noqa: ANN001, ANN202
+        hits = torch.rand(len(stop), generator=coin) < 0.5
+        drawn.append(hits)
+        return torch.zeros(len(stop), 1), hits
+
+    monkeypatch.setattr(ev, "_classify_at_stop", random_hits)
+    ev3 = {**EV, "diagnostics": False, "batch_histories": 4}  # one chunk: 4 histories x 2 labels x K samples
+    m, _ = evaluate_seed(Scripted(move=12), test_split, ev3, DS, 0, torch.float64, classifier=object())
+    at_stop = drawn[0].view(4, 2, EV["k"])  # drawn[1] is the fixed-duration reading (acc_gtlen)
+    own_label = [ai for ai, _ in ev.draw_histories(test_split, 2, np.random.default_rng(0))]  # [0, 0, 1, 1]
+    own = torch.stack([at_stop[j, ai] for j, ai in enumerate(own_label)])  # (4, K)
+    other = torch.stack([at_stop[j, 1 - ai] for j, ai in enumerate(own_label)])
+    assert m["acc_own"] == pytest.approx(100.0 * own.float().mean().item())
+    assert m["acc_other"] == pytest.approx(100.0 * other.float().mean().item())
+    assert m["acc"] == pytest.approx((m["acc_own"] + m["acc_other"]) / 2)
+    assert 0 < m["acc_own"] != m["acc_other"]  # the draw separates the two groups
 
 
 def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:

@@ -20,21 +20,31 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
 * ``acc_gtlen``: ``acc`` with every sample read at its history's GT future length instead of its stop
   frame: the fixed-duration mode (ACTOR's native one). ``acc`` low but ``acc_gtlen`` high means "does not
   stop"; both low means "does not perform the label".
+* ``acc_own`` / ``acc_other``: ``acc`` split by label group, over the samples drawn with the history's own
+  GT label (continuing the history is right) and over those drawn with the other ``A - 1`` labels (a
+  transition is asked for); every history has one own and ``A - 1`` other labels, so
+  ``acc = (acc_own + (A - 1) acc_other) / A``. Always computed (diagnostics on or off). A method that
+  continues the history whatever the label scores high on the first and near zero on the second; the GT
+  oracle (``baselines/reference.py``) is the ceiling of ``acc_own``, the label-blind reference shows what
+  ``acc_other`` is worth when the label is ignored.
 
 Diagnostics (``eval.diagnostics``; drawn from their own generators, so the metrics above do not change):
-``diag_acc_prior`` is ``acc`` over the samples drawn with the GT label only (the history's own action:
-continuing it is right), ``diag_acc_other_labels`` over the others (a transition is asked for: a method
-that continues the history whatever the label scores high on the first and near zero here);
-``diag_acc_posterior`` the same with the codes drawn from the method's posterior of the GT future
+``diag_acc_posterior`` is ``acc_own`` with the codes drawn from the method's posterior of the GT future
 (:meth:`wat.models.predictor.Predictor.sample_posterior`: WAT, ACTOR, Act2Mot, DLow's VAE; methods
 without an encoder report none), and ``diag_pred_len_posterior`` their mean stopped length. Posterior
-high and prior low: the prior does not cover the codes the decoder learned on (the prior/posterior gap).
+high and ``acc_own`` (the prior's codes, the same histories and labels) low: the prior does not cover
+the codes the decoder learned on (the prior/posterior gap).
 
 Table 4 (``evaluate_chains``): sequences of ``chain_steps`` random labels per history; step ``s``
 conditions on the last ``t_his`` frames of step ``s - 1``'s prediction cut at its stop frame (step 1:
 the GT history); each of the ``k`` chains continues its own sample; the metrics above (not ADE) are
 computed per step on that step's segment, its classifier input being its ``t_his``-frame history
 followed by the new segment. Reported as ``step<s>_<metric>``.
+
+Reference predictors (``Predictor.reference``: GT oracle, label-blind, nearest neighbour) are evaluated by the
+same protocol, except Table 4's chains (their rows are in Tables 2, 5 and 6 only; the oracle is defined on
+the protocol's GT histories, not on a chain's predicted ones): ``evaluate`` and ``showcase`` run no chains
+for them.
 
 Device and precision: everything runs on the model's device (sampling, the stop criterion, the classifier,
 Div/Div_w/ADE); only the Fréchet distance of the pooled features is computed on the CPU in float64. Sampling
@@ -177,8 +187,8 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     post_gen = torch.Generator(device=dev).manual_seed(seed + 7)  # the diagnostics' own streams
     post_stop_gen = torch.Generator().manual_seed(seed + 8)
     hits_gtlen: list[torch.Tensor] = []
-    diag: dict[str, list[torch.Tensor]] = {"diag_acc_prior": [], "diag_acc_other_labels": [],
-                                           "diag_acc_posterior": [], "diag_pred_len_posterior": []}
+    by_label: dict[str, list[torch.Tensor]] = {"acc_own": [], "acc_other": []}  # hits per label group
+    diag: dict[str, list[torch.Tensor]] = {"diag_acc_posterior": [], "diag_pred_len_posterior": []}
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
         x = torch.from_numpy(np.stack([s[:t_his] for _, s in chunk])).to(device=dev, dtype=dtype)  # (b, t_his, D)
@@ -199,11 +209,11 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
             hits.append(ok)
             at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
             hits_gtlen.append(_classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
+            is_gt = torch.zeros(b * n_act, dtype=torch.bool, device=ok.device)  # (b*A,) drawn with the GT label
+            is_gt[gt_rows.to(ok.device)] = True
+            by_label["acc_own"].append(ok.view(b * n_act, k)[is_gt].flatten())
+            by_label["acc_other"].append(ok.view(b * n_act, k)[~is_gt].flatten())
         if diagnostics:
-            is_gt = torch.zeros(b * n_act, dtype=torch.bool)
-            is_gt[gt_rows.cpu()] = True
-            diag["diag_acc_prior"].append(ok.view(b * n_act, k)[is_gt].float().flatten())
-            diag["diag_acc_other_labels"].append(ok.view(b * n_act, k)[~is_gt].float().flatten())
             gt_labels = torch.tensor([ai for ai, _ in chunk], device=dev)
             y_post = model.sample_posterior(posterior_batch(x, gt_labels, gt_pad, gt_len, horizon, data_cfg), k,
                                             post_gen)
@@ -225,6 +235,9 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     if classifier is not None:
         out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
         out["acc_gtlen"] = 100.0 * float(torch.cat(hits_gtlen).float().mean())
+        for m, v in by_label.items():  # acc_other only when there are other labels (A > 1)
+            if sum(x.numel() for x in v):
+                out[m] = 100.0 * float(torch.cat(v).double().mean())
     for m, v in diag.items():
         if v:
             out[m] = float(torch.cat(v).double().mean().cpu()) * (100.0 if m.startswith("diag_acc") else 1.0)
@@ -341,7 +354,7 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     for s in eval_cfg["seeds"]:
         per_seed[s], g = evaluate_seed(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn)
         groups.append({**g, "seed": np.full(len(g["div"]), int(s)), "ade_seed": np.full(len(g["ade"]), int(s))})
-        if int(eval_cfg["chain_steps"]) > 0:
+        if int(eval_cfg["chain_steps"]) > 0 and not model.reference:  # no Table 4 for reference predictors
             per_seed[s].update(evaluate_chains(model, test_set, eval_cfg, data_cfg, int(s), dtype, classifier, stop_fn))
     out: dict[str, float] = {}
     for m in next(iter(per_seed.values())):
@@ -384,7 +397,7 @@ def showcase(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
     lens = stop_lengths(_stops(full, labels.repeat_interleave(n), data_cfg, stop_fn, stop_gen), t_his).view(n_act, n)
     out = {"history": x[0].cpu().numpy(), "history_action": np.asarray(ai), "samples": y.cpu().numpy(),
            "lengths": lens.cpu().numpy()}
-    steps = int(eval_cfg["chain_steps"])
+    steps = 0 if model.reference else int(eval_cfg["chain_steps"])  # no chains for reference predictors
     chain_labels = rng.integers(n_act, size=steps)
     cur = x.expand(n, -1, -1)
     ys, ls = [], []
