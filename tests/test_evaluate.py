@@ -92,9 +92,10 @@ class ScriptedCVAE(Scripted):
 
 def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionDataset,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
-    """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_posterior`` decodes the posterior of the GT future, shaped as the training sampler
-    shapes a true continuation. A classifier that hits iff it reads an even frame index makes each value
-    computable by hand; a method without an encoder reports no posterior value."""
+    """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_posterior`` decodes the posterior
+    of the GT future, shaped as the training sampler shapes a true continuation. A classifier that hits iff it
+    reads an even frame index makes each value computable by hand; a method without an encoder reports no
+    posterior value."""
     import wat.evaluate as ev
 
     reads: list[tuple[torch.Tensor, torch.Tensor]] = []
