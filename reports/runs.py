@@ -8,7 +8,8 @@ given checkpoint (tag ``checkpoint``), a multirun's pointers to runs that had al
 their loss weights vary) are left out. ``one_per_seed`` keeps the
 newest run of every (dataset, method, backbone, ablation, seed) and says which it dropped;
 ``only_seeds`` keeps the runs of some training seeds (e.g. the seeds a partial reproduction has
-finished for every row).
+finished for every row); ``check_identity`` refuses runs of one dataset computed from different data
+files or evaluators (tags ``data_sha256``, ``evaluator_sha256``), which no table may put side by side.
 """
 
 from __future__ import annotations
@@ -98,6 +99,49 @@ def one_per_seed(runs: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
     dropped = [f"run {r['run_id']} ({', '.join(str(r[k]) for k in keys)}): an older run of the same seed, ignored"
                for _, r in ordered[dup].iterrows()]
     return ordered[~dup].sort_values("start_time").reset_index(drop=True), dropped
+
+
+def check_identity(runs: pd.DataFrame, allow_mixed: bool = False) -> None:
+    """Refuse to tabulate together runs of one dataset computed from different data or different evaluators.
+
+    Every table shows a dataset's runs side by side, so all of them must have read the same data files
+    and been scored by the same classifier and GT statistics: their tags ``data_sha256`` and
+    ``evaluator_sha256`` (:data:`wat.tracking.IDENTITY`) must each have one value per dataset. Runs
+    recorded before runs had these tags count as one value of their own (``none``): a store of such
+    runs alone still builds, mixed with newer runs it does not. Call it on the runs the tables are
+    built from (after :func:`one_per_seed`, which drops a seed's older, possibly stale, runs).
+
+    Args:
+        runs: :func:`load_runs` rows.
+        allow_mixed: only warn (``--allow-mixed``), one line per dataset and hash.
+
+    Raises:
+        ValueError: one line naming the dataset, the tag, its values (12 hex digits) with their run counts
+            and one run of each, and the fixes.
+    """
+    from wat.tracking import IDENTITY
+
+    if runs.empty:
+        return
+    for dataset, group in runs.groupby("tags.dataset", sort=True):
+        for tag in IDENTITY:
+            col = f"tags.{tag}"
+            values = group[col].fillna("none") if col in group else pd.Series("none", index=group.index)
+            if values.nunique() < 2:
+                continue
+            seen = ", ".join(f"{str(v)[:12]} ({n} run{'s' * (n > 1)}, e.g. {_who(group.loc[values == v].iloc[0])})"
+                             for v, n in values.value_counts().sort_index().items())
+            line = f"dataset {dataset}: its tables would mix runs of {values.nunique()} different {tag}: {seen}"
+            if allow_mixed:
+                log.warning("%s (--allow-mixed)", line)
+                continue
+            raise ValueError(f"{line}; run the stale configs again (python -m wat.run retrains them) or pass "
+                             "--allow-mixed")
+
+
+def _who(row: pd.Series) -> str:
+    """``method-backbone/ablation/seed<s>`` of a :func:`load_runs` row."""
+    return f"{row['tags.method']}-{row['tags.backbone']}/{row['tags.ablation']}/seed{row['tags.seed']}"
 
 
 def parse_seeds(text: str | None) -> list[int] | None:

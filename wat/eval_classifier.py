@@ -12,6 +12,9 @@ Two sources, chosen by the dataset config:
   :func:`train_classifier`, once per dataset fingerprint (hash of the data files and the classifier
   settings), and cached under ``<output_dir>/classifiers/``; every run of that dataset shares it. Its
   GT statistics are computed from the GT train / test motions with it, and its own accuracy is reported.
+
+Either way ``EvalClassifier.info["sha256"]`` is the evaluator's identity (:func:`evaluator_sha256`), which every
+run records (tag ``evaluator_sha256``): a run scored by another evaluator is not reused.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from tqdm import tqdm
 
 from wat.data.dataset import MotionDataset
 from wat.errors import DataError
-from wat.files import atomic_write, exclusive
+from wat.files import atomic_write, exclusive, file_sha256
 from wat.metrics import accuracy, feature_statistics
 from wat.models.classifier import ActionClassifier, classify, load_gt_statistics
 from wat.readers import read_torch
@@ -61,13 +64,20 @@ class EvalClassifier:
         model: the classifier (eval mode).
         gt: ``{"train": (mu, sigma), "test": (mu, sigma)}`` in the configured FID mode.
         centered: FID mode: False = the official non-centred second moment ("paper"), True = covariance.
-        info: provenance and the classifier's own accuracy.
+        info: provenance (``source``), the evaluator's identity (``sha256``: :func:`evaluator_sha256`) and, for
+            a classifier this project trains, its own accuracy (``train_accuracy``, ``test_accuracy``).
     """
 
     model: ActionClassifier
     gt: dict[str, tuple[np.ndarray, np.ndarray]]
     centered: bool
     info: dict[str, Any]
+
+    def accuracies(self) -> dict[str, float]:
+        """The trained classifier's own accuracies on the GT splits as run metrics (``classifier_{test,train}_acc``);
+        none for the official one."""
+        return {f"classifier_{s}_acc": float(self.info[f"{s}_accuracy"]) for s in ("test", "train")
+                if f"{s}_accuracy" in self.info}
 
 
 def gt_motions(dataset: MotionDataset, max_len: int) -> tuple[Tensor, Tensor, Tensor]:
@@ -157,6 +167,31 @@ def fingerprint(train: MotionDataset, test: MotionDataset, settings: Mapping[str
     return h.hexdigest()[:12]
 
 
+def _arrays_sha256(arrays: Mapping[str, Any]) -> str:
+    """SHA-256 of named arrays or tensors: each name, dtype, shape and bytes, in name order.
+
+    Of the values, not of a file: ``torch.save`` writes the (temporary) file's name into its archive, so two
+    identical classifiers cached by two processes differ in their bytes.
+    """
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = arrays[name]
+        a = np.ascontiguousarray(a.detach().cpu().numpy() if isinstance(a, Tensor) else np.asarray(a))
+        h.update(json.dumps([name, str(a.dtype), list(a.shape)]).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def evaluator_sha256(parts: Mapping[str, Any]) -> str:
+    """The evaluator's identity: SHA-256 of ``parts`` (digests and settings) as sorted JSON.
+
+    The official classifier: ``{kind: official, centered, checkpoint, train, test}`` (the SHA-256 of its
+    checkpoint and of both GT statistics files); a trained one: ``{kind: trained, centered, weights, gt}``
+    (of its weights and of the GT statistics arrays FID compares against, :func:`_arrays_sha256`).
+    """
+    return hashlib.sha256(json.dumps(dict(parts), sort_keys=True).encode()).hexdigest()
+
+
 def _gt_features(model: ActionClassifier, dataset: MotionDataset, max_len: int) -> tuple[Tensor, float]:
     """Features ``(N, F)`` of every GT motion of ``dataset`` and the classifier's accuracy on them (%)."""
     motion, stop, label = gt_motions(dataset, max_len)
@@ -209,7 +244,8 @@ def _load_official(files: Mapping[str, Path], centered: bool) -> EvalClassifier:
     for split in ("train", "test"):
         g = load_gt_statistics(files[split])
         gt[split] = (g["mu"], g["cov"]) if not centered else feature_statistics(g["feats"], centered=True)
-    return EvalClassifier(model, gt, centered, {"source": str(files["checkpoint"])})
+    sha = evaluator_sha256({"kind": "official", "centered": centered, **{k: file_sha256(p) for k, p in files.items()}})
+    return EvalClassifier(model, gt, centered, {"source": str(files["checkpoint"]), "sha256": sha})
 
 
 def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
@@ -226,19 +262,20 @@ def load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test
         test: the test split (the ``FID_te`` reference).
         output_dir: where trained classifiers are cached (``paths.output_dir``).
         centered: FID mode (see :class:`EvalClassifier`).
-        tracker: receives the classifier's own accuracies.
+        tracker: receives the classifier's own accuracies (:meth:`EvalClassifier.accuracies`).
         device: where the returned classifier's model is.
         share: a :class:`wat.tracking.FileShare` (None: none): a classifier missing here is fetched from
             the store if another machine trained it (key ``classifier/<dataset>-<fingerprint>``), and one
             trained here is put there.
     """
-    out = _load_eval_classifier(data_cfg, train, test, output_dir, centered, tracker, share)
+    out = _load_eval_classifier(data_cfg, train, test, output_dir, centered, share)
+    tracker.log_metrics(out.accuracies())
     out.model.to(device)
     return out
 
 
 def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, test: MotionDataset, output_dir: str,
-                          centered: bool, tracker: Any, share: Any) -> EvalClassifier:
+                          centered: bool, share: Any) -> EvalClassifier:
     official = official_files(data_cfg)
     if official is not None:
         return _load_official(official, centered)
@@ -287,8 +324,10 @@ def _load_eval_classifier(data_cfg: Mapping[str, Any], train: MotionDataset, tes
         for split, d in (("train", train), ("test", test)):
             f = feats[split] if split in feats else _gt_features(model, d, max_len)[0]
             gt[split] = feature_statistics(f, centered=centered)
-    tracker.log_metrics({"classifier_test_acc": info["test_accuracy"], "classifier_train_acc": info["train_accuracy"]})
-    return EvalClassifier(model, gt, centered, {"source": str(ck), **info})
+    stats = {f"{split}_{i}": a for split, pair in gt.items() for i, a in enumerate(pair)}  # (mu, sigma) per split
+    sha = evaluator_sha256({"kind": "trained", "centered": centered, "weights": _arrays_sha256(model.state_dict()),
+                            "gt": _arrays_sha256(stats)})
+    return EvalClassifier(model, gt, centered, {"source": str(ck), **info, "sha256": sha})
 
 
 def with_reference(classifier: EvalClassifier, dataset: MotionDataset, max_len: int) -> EvalClassifier:

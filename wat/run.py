@@ -10,11 +10,13 @@ Hydra shim; ``-m group=all`` sweeps every option of a group.
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import logging
 import os
 import subprocess
 import sys
+import time
 import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -51,6 +53,7 @@ from wat.tracking import (
     file_share,
     finished_runs,
     flatten,
+    identity_mismatch,
     mlflow_client,
     shares_files,
     sigterm_as_interrupt,
@@ -109,6 +112,7 @@ class RunData:
         test: the test split (evaluated once, at the end).
         sampler: training batches from ``train``.
         val_sampler: validation-loss batches from ``val`` (None without a validation split).
+        files: the files read: ``train``, ``test`` and, when loaded, ``train_transitions`` (:func:`data_identity`).
     """
 
     training_split: MotionDataset
@@ -117,6 +121,7 @@ class RunData:
     test: MotionDataset
     sampler: TrainingSampler
     val_sampler: TrainingSampler | None
+    files: dict[str, Path]
 
 
 def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
@@ -127,7 +132,8 @@ def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
     :func:`wat.data.loading.carve_validation`); the validation-loss sampler draws from it without gt
     transitions, at the training sampler's ``step``. The test split is never sampled from here.
     """
-    tr_file = split_paths(data_cfg, data_dir)["train"][1]
+    split_files = split_paths(data_cfg, data_dir)
+    tr_file = split_files["train"][1]
     with_tr = bool(data_cfg["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
     training_split = load_split(data_cfg, data_dir, "train", with_transitions=with_tr)
     test = load_split(data_cfg, data_dir, "test", with_transitions=False)
@@ -138,7 +144,55 @@ def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
     sampler = make_sampler(train, data_cfg)
     val_sampler = None if val is None else make_sampler(
         val, {**data_cfg, "sampler": {**data_cfg["sampler"], "gt_transi": False, "step": sampler.step}})
-    return RunData(training_split, train, val, test, sampler, val_sampler)
+    files = {"train": training_split.path, "test": test.path,
+             **({"train_transitions": tr_file} if with_tr and tr_file is not None else {})}
+    return RunData(training_split, train, val, test, sampler, val_sampler, files)
+
+
+IDENTITY_FILE = "identity.json"
+"""Beside ``metrics.json`` in a finished run directory (written before it): the run's :func:`run_identity`."""
+
+
+def data_identity(files: Mapping[str, Path]) -> dict[str, str]:
+    """``data_sha256`` (of the per-file digests, by role) and ``data_sha256_<role>`` (each file's SHA-256)."""
+    per_file = {role: file_sha256(path) for role, path in sorted(files.items())}
+    combined = hashlib.sha256(json.dumps(per_file, sort_keys=True).encode()).hexdigest()
+    return {"data_sha256": combined, **{f"data_sha256_{role}": sha for role, sha in per_file.items()}}
+
+
+def run_identity(data: RunData, classifier: EvalClassifier) -> dict[str, str]:
+    """What a run's numbers come from besides its config: its data files and its evaluator (:data:`IDENTITY`).
+
+    The SHA-256 of the data files it read (:func:`data_identity`: a regenerated or replaced file changes it
+    though the config hash stays) and of the evaluator (the classifier and the GT statistics FID compares
+    against, :func:`wat.eval_classifier.evaluator_sha256`). Recorded as MLflow tags and in
+    :data:`IDENTITY_FILE`; a run is reused only when both are equal.
+    """
+    return {**data_identity(data.files), "evaluator_sha256": str(classifier.info["sha256"])}
+
+
+def read_identity(rdir: Path) -> dict[str, Any]:
+    """The identity recorded in ``rdir`` (:data:`IDENTITY_FILE`), ``{}`` if there is none or it is unreadable."""
+    try:
+        out = json.loads((rdir / IDENTITY_FILE).read_text())
+    except (OSError, ValueError):
+        return {}
+    return out if isinstance(out, dict) else {}
+
+
+def set_aside(rdir: Path, chash: str, differs: str) -> Path:
+    """Move the run directory ``rdir`` of other data or another evaluator aside (kept, not deleted); returns where.
+
+    It becomes ``<rdir>.stale-<UTC time>`` beside it, and one log line says what differs.
+    """
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime())
+    stale, n = rdir.with_name(f"{rdir.name}.stale-{stamp}"), 1
+    while stale.exists():  # set aside twice within a second
+        stale, n = rdir.with_name(f"{rdir.name}.stale-{stamp}-{n}"), n + 1
+    rdir.rename(stale)
+    log.warning("not reused: config %s in %s was computed from other data or another evaluator (%s); moved to %s, "
+                "training it again", chash, rdir, differs, stale)
+    return stale
 
 
 def splits_of(data: RunData) -> dict[str, MotionDataset]:
@@ -186,13 +240,15 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
     return cfg, resolved, config_hash(resolved)
 
 
-def make_tags(cfg: DictConfig, chash: str, extra: Mapping[str, str] | None) -> dict[str, str]:
-    """The MLflow tags every run carries (what ``reports`` selects runs by), plus ``extra``."""
+def make_tags(cfg: DictConfig, chash: str, identity: Mapping[str, str], extra: Mapping[str, str] | None
+              ) -> dict[str, str]:
+    """The MLflow tags every run carries (what ``reports`` selects runs by; ``identity``: :func:`run_identity`),
+    plus ``extra``."""
     evaluated = {"checkpoint": str(cfg.checkpoint), "checkpoint_sha256": str(cfg.checkpoint_sha256)} \
         if cfg.get("checkpoint") is not None else {}
     return {"dataset": cfg.dataset.name, "method": cfg.method.name, "backbone": cfg.backbone.name,
             "ablation": cfg.ablation.name, "seed": str(cfg.seed), "config_hash": chash, "git_sha": git_sha(),
-            "overrides": " ".join(_cli_overrides())[:5000], **evaluated,
+            "overrides": " ".join(_cli_overrides())[:5000], **evaluated, **identity,
             **{k: str(v) for k, v in (extra or {}).items()}}
 
 
@@ -216,18 +272,20 @@ def open_tracker(resolved: Mapping[str, Any], tags: Mapping[str, str], parent_ru
                          share=shares_files(tr, tr["uri"]))
 
 
-def fetch_unfinished(resolved: Mapping[str, Any], chash: str, rdir: Path) -> dict[str, Any]:
+def fetch_unfinished(resolved: Mapping[str, Any], chash: str, rdir: Path, identity: Mapping[str, str]
+                     ) -> dict[str, Any]:
     """The checkpoint of an unfinished run of this config from the store, for a machine that has none.
 
     E.g. the retry of a sweep trial whose worker died on another machine: that worker logged its
-    checkpoint to the store every ``checkpoint_every`` epochs (``tracking.share``). The file is written
-    to ``rdir`` and its ``meta`` returned; ``{}`` (training from scratch, said in the log) if the
-    store has none or sharing is off.
+    checkpoint to the store every ``checkpoint_every`` epochs (``tracking.share``). Only a run of the same
+    data and evaluator counts (``identity``). The file is written to ``rdir`` and its ``meta`` returned;
+    ``{}`` (training from scratch, said in the log) if the store has none or sharing is off.
     """
     tr = resolved["tracking"]
     if not tr["enabled"] or not shares_files(tr, tr["uri"]):
         return {}
-    run_id = fetch_checkpoint(mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT, finished=False)
+    run_id = fetch_checkpoint(mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT, finished=False,
+                              identity=identity)
     if run_id is None:
         log.info("no checkpoint of config %s in %s nor in the store: training from scratch", chash, rdir)
         return {}
@@ -238,8 +296,10 @@ def fetch_unfinished(resolved: Mapping[str, Any], chash: str, rdir: Path) -> dic
     return meta
 
 
-def mark_finished(rdir: Path, metrics: Mapping[str, float]) -> None:
-    """Write ``metrics.json`` atomically: from then on the run directory counts as finished."""
+def mark_finished(rdir: Path, metrics: Mapping[str, float], identity: Mapping[str, str]) -> None:
+    """Write :data:`IDENTITY_FILE`, then ``metrics.json`` (a flat dict of floats), each atomically: from then on
+    the run directory counts as finished, for runs of the same ``identity`` (:func:`run_identity`)."""
+    atomic_write(rdir / IDENTITY_FILE, lambda f: f.write_text(json.dumps(dict(identity), indent=1)))
     atomic_write(rdir / "metrics.json", lambda f: f.write_text(json.dumps(dict(metrics), indent=1)))
 
 
@@ -278,12 +338,15 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             parent_run_id: str | None = None, killed_by: tuple[type[BaseException], ...] = ()) -> RunRecord:
     """Train and evaluate one configuration.
 
-    The pipeline: prepare the config -> load the data -> build the method -> train -> evaluate ->
-    log -> mark finished. A run whose directory already holds ``metrics.json`` (same config hash) is
-    not retrained: its metrics are returned, and if the requested MLflow experiment has no finished
-    run of it, its record is copied there (:func:`record_finished`). An interrupted run resumes from
-    its last checkpoint, in the same MLflow run. A two-stage method (``method.stage1``, with
-    ``method.model.stage1_run_id: auto``) runs its first stage first (:func:`resolve_stage1`).
+    The pipeline: prepare the config -> load the data and the evaluation classifier -> build the
+    method -> train -> evaluate -> log -> mark finished. A run whose directory already holds
+    ``metrics.json`` (same config hash) of the same data and evaluator (:func:`run_identity`) is not
+    retrained: its metrics are returned, and if the requested MLflow experiment has no finished run
+    of it, its record is copied there (:func:`record_finished`). An interrupted run resumes from its
+    last checkpoint, in the same MLflow run. A finished or interrupted run of other data or another
+    evaluator (or recorded before runs recorded them) is moved aside and trained again
+    (:func:`set_aside`). A two-stage method (``method.stage1``, with ``method.model.stage1_run_id:
+    auto``) runs its first stage first (:func:`resolve_stage1`).
 
     Args:
         cfg: the composed config (``python -m wat.run``'s, or Hydra's compose API's).
@@ -297,31 +360,43 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
     cfg, resolved, chash = prepare(cfg)
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
-    run_tags = make_tags(cfg, chash, tags)
     evaluate_only = resolved.get("checkpoint") is not None
-    if (rdir / "metrics.json").exists():
-        metrics = json.loads((rdir / "metrics.json").read_text())
-        run_id = record_finished(resolved, run_tags, rdir, metrics, parent_run_id)
-        log.info("already finished: %s (config %s); not retrained%s", rdir, chash,
-                 f"; MLflow run {run_id}" if run_id else "")
-        return RunRecord(metrics, run_id, rdir, chash, *_store(resolved))
     check_eval(eval_cfg, data_cfg)  # bad input is reported before any work is done
     trainer = make_trainer(resolved["trainer"])
     previous = checkpoint_meta(rdir / CHECKPOINT)  # an unreadable or foreign checkpoint, before any work too
     if previous:
         check_same_config(rdir / CHECKPOINT, previous, chash)
-    elif not evaluate_only:  # none here: a checkpoint another machine left in the store
-        previous = fetch_unfinished(resolved, chash, rdir)
-    cfg, resolved = resolve_stage1(cfg, resolved, parent_run_id)
     data = load_data(data_cfg, paths["data_dir"])  # a missing data file is reported first
     official_files(data_cfg)  # the official classifier's files: checked before training, not after
+    # the run's identity (data files, evaluator) decides whether what is in rdir is this run's; also the
+    # learning curves' probe evaluates with the classifier while the model trains
+    classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
+                                      eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device,
+                                      file_share(resolved["tracking"], paths["output_dir"]))
+    identity = run_identity(data, classifier)
+    run_tags = make_tags(cfg, chash, identity, tags)
+    finished = (rdir / "metrics.json").exists()
+    if finished or previous:
+        differs = identity_mismatch(read_identity(rdir) if finished else previous.get("identity"), identity)
+        if finished and not differs:
+            metrics = json.loads((rdir / "metrics.json").read_text())
+            run_id = record_finished(resolved, run_tags, rdir, metrics, parent_run_id)
+            log.info("already finished: %s (config %s); not retrained%s", rdir, chash,
+                     f"; MLflow run {run_id}" if run_id else "")
+            return RunRecord(metrics, run_id, rdir, chash, *_store(resolved))
+        if differs:
+            set_aside(rdir, chash, differs)
+            previous = {}
+    if not previous and not evaluate_only:  # none here: a checkpoint another machine left in the store
+        previous = fetch_unfinished(resolved, chash, rdir, identity)
+    cfg, resolved = resolve_stage1(cfg, resolved, parent_run_id)
     with torch_global_seed(int(cfg.seed)):  # parameter initialisation draws from torch's global generator
         model = instantiate(cfg.method.model)
     model.attach(splits_of(data))
     meta = {"config": resolved, "config_hash": chash, "git_sha": run_tags["git_sha"], "step": data.sampler.step,
             "horizon": data.sampler.horizon, "train_sequences": len(data.train),
             "val_sequences": 0 if data.val is None else len(data.val), "test_sequences": len(data.test),
-            "overrides": run_tags["overrides"]}
+            "overrides": run_tags["overrides"], "identity": identity}
     n_params = sum(p.numel() for p in model.parameters())
     log.info("run %s: %s, %d params, horizon %d, step %.4f", chash, run_tags, n_params, data.sampler.horizon,
              data.sampler.step)
@@ -336,10 +411,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
         meta["mlflow_run_id"] = tracker.run_id  # kept with every checkpoint
         tracker.log_params(flatten({k: v for k, v in resolved.items() if k != "hydra"}))
         tracker.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        # before training: the learning curves' probe evaluates with them while the model trains
-        classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
-                                          eval_cfg["fid_mode"] == "standard", tracker, trainer.device,
-                                          file_share(resolved["tracking"], paths["output_dir"]))
+        tracker.log_metrics(classifier.accuracies())
         stop_fn = method_stop(cfg, data)
         if evaluate_only:  # +checkpoint=...: the weights of a file, no training
             load_weights(model, Path(resolved["checkpoint"]), resolved, trainer.dtype, trainer.device)
@@ -373,7 +445,7 @@ def execute(cfg: DictConfig, callbacks: list[EpochCallback] | None = None, *, ta
             tracker.log_artifact(rdir / CHECKPOINT)
         if samples is not None:
             tracker.log_artifact(samples)
-        mark_finished(rdir, metrics)
+        mark_finished(rdir, metrics, identity)
         run_id = tracker.run_id
     log.debug("metrics: %s", {k: round(v, 4) for k, v in metrics.items()})  # all of them: metrics.json, MLflow
     return RunRecord(metrics, run_id, rdir, chash, *_store(resolved))
@@ -466,24 +538,36 @@ def evaluate_test_split(model: Predictor, data: RunData, resolved: Mapping[str, 
 def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
     """The test-split metrics of a finished run of ``cfg`` trained with ``eval.test=false``, from its checkpoint.
 
-    How a study tests only the trials it selected: the trial's model (``last.pt`` of its run directory)
-    is evaluated with the same protocol, classifier and stop criterion as :func:`execute` would have
-    used. Nothing is logged; the caller logs the scores where they belong (the study's parent run).
+    How a study tests only the trials it selected: the trial's model (``last.pt`` of its run directory,
+    or of the store's finished run) is evaluated with the same protocol, classifier and stop criterion
+    as :func:`execute` would have used, if that run was computed from the same data and evaluator
+    (:func:`run_identity`). Nothing is logged; the caller logs the scores where they belong (the
+    study's parent run).
 
     Raises:
-        DataError: the run of ``cfg`` has not finished.
+        DataError: the run of ``cfg`` has not finished, or it finished on other data or another evaluator.
     """
     check_mandatory(cfg)
     cfg, resolved, chash = prepare(cfg)
     paths, data_cfg, eval_cfg = resolved["paths"], resolved["dataset"], resolved["eval"]
     rdir = run_dir_for(cfg, paths["output_dir"], chash)
     tr = resolved["tracking"]
-    if not (rdir / "metrics.json").exists() and not (tr["enabled"] and fetch_checkpoint(
-            mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT, finished=True)):
-        raise DataError(f"{rdir}: the run of config {chash} has not finished (here or in the store); nothing to test")
     trainer = make_trainer(resolved["trainer"])
-    cfg, resolved = resolve_stage1(cfg, resolved, None)
     data = load_data(data_cfg, paths["data_dir"])
+    classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
+                                      eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device,
+                                      file_share(tr, paths["output_dir"]))
+    identity = run_identity(data, classifier)
+    if (rdir / "metrics.json").exists():
+        differs = identity_mismatch(read_identity(rdir), identity)
+        if differs:
+            raise DataError(f"{rdir}: the run of config {chash} was computed from other data or another evaluator "
+                            f"({differs}); run its config again (python -m wat.run) to retrain it, then test it")
+    elif not (tr["enabled"] and fetch_checkpoint(mlflow_client(tr["uri"]), tr["experiment"], chash, rdir / CHECKPOINT,
+                                                 finished=True, identity=identity)):
+        raise DataError(f"{rdir}: the run of config {chash} has not finished (here or in the store, with this data "
+                        "and evaluator); nothing to test")
+    cfg, resolved = resolve_stage1(cfg, resolved, None)
     with torch_global_seed(int(cfg.seed)):
         model = instantiate(cfg.method.model)
     model.attach(splits_of(data))
@@ -491,9 +575,6 @@ def evaluate_finished(cfg: DictConfig, samples_path: Path) -> dict[str, float]:
         load_weights(model, rdir / CHECKPOINT, resolved, trainer.dtype, trainer.device)
     else:
         model.to(device=trainer.device, dtype=trainer.dtype)
-    classifier = load_eval_classifier(data_cfg, data.training_split, data.test, paths["output_dir"],
-                                      eval_cfg["fid_mode"] == "standard", NullTracker(), trainer.device,
-                                      file_share(tr, paths["output_dir"]))
     stop_fn = method_stop(cfg, data)
     return evaluate_test_split(model, data, resolved, trainer.dtype, classifier, stop_fn, samples_path)[0]
 
@@ -575,7 +656,9 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
     the parent run), and the tags ``copied_from_run_id`` / ``copied_from_experiment``. Where the store
     has no finished run of this config (trained with tracking off, or into another store), the run
     directory is recorded instead: config, per-epoch history from the checkpoint, ``metrics.json``,
-    the checkpoint and samples (tag ``recorded_from``).
+    the checkpoint and samples (tag ``recorded_from``). Only store runs of this request's data and
+    evaluator (its tags :data:`~wat.tracking.IDENTITY`, from :func:`run_identity`) are returned or copied;
+    the others are named in one log line and left as they are.
 
     A finished run of the config already in the experiment is returned as it is, except when this
     request belongs to another parent (a multirun): the parent then gets a child tagged ``cached``
@@ -590,14 +673,15 @@ def record_finished(resolved: Mapping[str, Any], tags: Mapping[str, str], rdir: 
     client = mlflow_client(tr["uri"])
     exp_id = experiment_id(client, tr["experiment"])
     chash = tags["config_hash"]
-    here = finished_runs(client, chash, [exp_id])
+    here = finished_runs(client, chash, [exp_id], identity=tags)
     parent = parent_run_id or os.environ.get(PARENT_ENV) or None
     if here:
         if parent and here[0].data.tags.get("mlflow.parentRunId") != parent:  # a multirun lists every child
             return cached_child(client, exp_id, here[0], parent, tags, metrics)
         return here[0].info.run_id
     new_tags = {**tags, **({"mlflow.parentRunId": parent} if parent else {})}
-    source = sorted(finished_runs(client, chash), key=lambda r: "copied_from_run_id" in r.data.tags)  # originals first
+    source = sorted(finished_runs(client, chash, identity=tags),
+                    key=lambda r: "copied_from_run_id" in r.data.tags)  # originals first
     if source:
         run_id = copy_run(client, source[0], exp_id, new_tags)
         log.info("config %s finished in experiment %s (run %s): copied into %s as run %s", chash,

@@ -13,9 +13,10 @@ through the ``WAT_MLFLOW_PARENT_RUN_ID`` environment variable).
 
 from __future__ import annotations
 
+import logging
 import os
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Protocol
@@ -26,6 +27,52 @@ from omegaconf import DictConfig, OmegaConf
 from wat.files import exclusive
 
 PARENT_ENV = "WAT_MLFLOW_PARENT_RUN_ID"
+
+log = logging.getLogger("wat.tracking")
+
+IDENTITY = ("data_sha256", "evaluator_sha256")
+"""The tags (and ``identity.json`` keys) that say what a run's numbers were computed from, beyond its config
+hash: the SHA-256 of the data files it read and of its evaluator (classifier and GT statistics,
+:func:`wat.run.run_identity`). A run is reused, resumed, fetched or copied only when both equal the
+requesting run's; per-file digests ``data_sha256_<split>`` go with them and name the file that differs."""
+
+
+def identity_mismatch(have: Mapping[str, Any] | None, want: Mapping[str, Any]) -> str:
+    """What differs between the identity recorded in ``have`` (a run's tags, ``identity.json``) and ``want``.
+
+    Returns:
+        ``""`` when both :data:`IDENTITY` hashes are equal, else one phrase naming each differing hash
+        (recorded -> now, 12 hex digits) and the data files that differ; a record without the hashes
+        (made before runs had them) never matches.
+    """
+    have = have or {}
+    if not any(have.get(k) for k in IDENTITY):
+        return "it records no data_sha256 / evaluator_sha256 (made before runs recorded them)"
+    out = []
+    for key in IDENTITY:
+        if have.get(key) != want.get(key):
+            files = sorted(k[len(key) + 1:] for k in {*have, *want}
+                           if k.startswith(key + "_") and have.get(k) != want.get(k))
+            out.append(f"{key} {str(have.get(key) or 'none')[:12]} -> {str(want.get(key))[:12]}"
+                       + (f" ({', '.join(files)} file{'s' * (len(files) > 1)})" if files else ""))
+    return "; ".join(out)
+
+
+def matching_runs(runs: Sequence[Any], identity: Mapping[str, Any], what: str) -> list[Any]:
+    """The runs of ``runs`` whose tags record ``identity`` (:func:`identity_mismatch`), in order.
+
+    The others are not used: one log line names the newest of them (the first), what differs, and
+    how many there are; ``what`` says what was not done with them (e.g. ``copied``).
+    """
+    kept, skipped = [], []
+    for r in runs:
+        (skipped if identity_mismatch(r.data.tags, identity) else kept).append(r)
+    if skipped:
+        r = skipped[0]
+        log.info("config %s: MLflow run %s%s not %s: %s", r.data.tags.get("config_hash", "?"), r.info.run_id,
+                 f" and {len(skipped) - 1} more" if len(skipped) > 1 else "", what,
+                 identity_mismatch(r.data.tags, identity))
+    return kept
 
 
 class Tracker(Protocol):
@@ -80,13 +127,15 @@ CHECKPOINT_ARTIFACT = "checkpoint"
 """Artifact folder of the checkpoint a running training logs every ``checkpoint_every`` epochs (sharing on)."""
 
 
-def fetch_checkpoint(client: Any, experiment: str, config_hash: str, dest: Path, *, finished: bool) -> str | None:
+def fetch_checkpoint(client: Any, experiment: str, config_hash: str, dest: Path, *, finished: bool,
+                     identity: Mapping[str, Any]) -> str | None:
     """Download a checkpoint of ``config_hash`` from the store to ``dest`` (written atomically).
 
     ``finished=False``: the newest run that did not finish (RUNNING on a dead machine, FAILED, KILLED)
     with the artifact ``checkpoint/<name>`` (logged while it trained, :func:`shares_files`), to resume
     it. ``finished=True``: the newest FINISHED run's final ``<name>``, to evaluate it. ``<name>`` is
-    ``dest``'s file name.
+    ``dest``'s file name. Only runs of the same data and evaluator count (:data:`IDENTITY` tags equal
+    to ``identity``'s; :func:`matching_runs`).
 
     Returns:
         The run id it came from, or None if no such run has the artifact.
@@ -104,7 +153,7 @@ def fetch_checkpoint(client: Any, experiment: str, config_hash: str, dest: Path,
                               order_by=["attributes.start_time DESC"], max_results=100)
     folder = "" if finished else CHECKPOINT_ARTIFACT
     path = f"{folder}/{dest.name}" if folder else dest.name
-    for run in runs:
+    for run in matching_runs(runs, identity, "fetched"):
         if not any(a.path == path for a in client.list_artifacts(run.info.run_id, folder or None)):
             continue
         with tempfile.TemporaryDirectory() as tmp, _quiet_artifacts():
@@ -227,10 +276,12 @@ def experiment_id(client: Any, name: str) -> str:
         return client.get_experiment_by_name(name).experiment_id
 
 
-def finished_runs(client: Any, config_hash: str, experiment_ids: list[str] | None = None) -> list[Any]:
+def finished_runs(client: Any, config_hash: str, experiment_ids: list[str] | None = None, *,
+                  identity: Mapping[str, Any]) -> list[Any]:
     """FINISHED runs tagged ``config_hash`` (newest first) in ``experiment_ids`` (None: every active experiment).
 
-    Runs tagged ``cached`` (pointers to another run, :func:`wat.run.record_finished`) are left out.
+    Runs tagged ``cached`` (pointers to another run, :func:`wat.run.record_finished`) are left out, and so
+    are runs of other data or another evaluator than ``identity``'s (:func:`matching_runs`, one log line).
     """
     if experiment_ids is None:
         experiment_ids = [e.experiment_id for e in client.search_experiments()]
@@ -238,7 +289,8 @@ def finished_runs(client: Any, config_hash: str, experiment_ids: list[str] | Non
         return []
     runs = client.search_runs(experiment_ids, f"tags.config_hash = '{config_hash}' and attributes.status = 'FINISHED'",
                               order_by=["attributes.start_time DESC"], max_results=1000)
-    return [r for r in runs if r.data.tags.get("cached") != "true"]  # a pointer to a run holds no files of its own
+    own = [r for r in runs if r.data.tags.get("cached") != "true"]  # a pointer to a run holds no files of its own
+    return matching_runs(own, identity, "reused or copied")
 
 
 COPY_DROPS = ("mlflow.parentRunId", "mlflow.runName", "kind", "study", "trial", "optuna_state", "cached", "note")
@@ -253,12 +305,19 @@ def copy_run(client: Any, source: Any, experiment: str, tags: Mapping[str, str])
     updated with ``tags`` (except ``git_sha``: the commit that trained it), plus
     ``copied_from_run_id`` and ``copied_from_experiment``. MLflow cannot list one run in two
     experiments, so a copy is how a finished configuration appears in another experiment's tables.
+
+    Raises:
+        ValueError: ``tags`` name other data or another evaluator than ``source``'s (:data:`IDENTITY`): its
+            numbers are not this request's (callers pick sources with :func:`finished_runs`).
     """
     import tempfile
 
     from mlflow.entities import Metric, Param
 
     src_id = source.info.run_id
+    differs = identity_mismatch(source.data.tags, tags)
+    if differs:
+        raise ValueError(f"MLflow run {src_id} not copied: {differs}")
     kept = {k: v for k, v in source.data.tags.items() if k not in COPY_DROPS and not k.startswith("mlflow.")}
     name = tags.get("mlflow.runName") or source.info.run_name
     new_tags = {**kept, **tags, "git_sha": kept.get("git_sha", tags.get("git_sha", "unknown")),
