@@ -5,7 +5,10 @@ Reads the finished runs of one experiment (``reports.runs``), builds every table
 samples (``reports.figures``), and writes everything at once into ``--out`` (default
 ``reports_out/``): ``table<N>.{tex,md,csv}``, ``tables.md`` (all tables), ``tables.tex`` (a
 document that ``\\input``s them; compiles with pdflatex), ``missing.txt`` (the ``python -m wat.run``
-commands of the runs a table lacks; also printed) and ``figures/``.
+commands of the runs a table lacks; also printed) and ``figures/``. Tables 2, 5 and 6 end each dataset with the
+reference rows (GT oracle, label-blind, nearest neighbour); what they flag (a method above the oracle's
+own-label Acc or below its FIDs, the label-blind row above chance on other-label Acc) is printed as a warning
+and written under the Markdown table.
 """
 
 from __future__ import annotations
@@ -103,6 +106,8 @@ def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out:
                 log.warning("%s: no dataset to show (%s); not written", t.name,
                             "none has real transitions" if t.spec.get("only_datasets_with_transitions") else "no runs")
                 continue
+            for flag in t.flags:  # the reference rows' checks (also under the Markdown table)
+                log.warning("%s: %s", t.name, flag)
             (stage / f"{t.name}.tex").write_text(to_latex(t, over, specs))
             md = to_markdown(t, specs, over)
             (stage / f"{t.name}.md").write_text(md)

@@ -3,8 +3,13 @@
 The LaTeX comes from :meth:`pandas.io.formats.style.Styler.to_latex`: booktabs ``\\toprule``/``\\midrule``/
 ``\\bottomrule`` (``hrules``), caption, label, placement, column format, row groups with their repeated labels left
 blank (``multirow_align="naive"``), ``\\multicolumn`` column groups and bold best cells (a ``textbf: --rwrap``
-style). Two details the Styler cannot write are added afterwards, each by a small function that says why:
-:func:`_booktabs_rules` (rules between row groups) and :func:`_name_row_axes` (the row-axis names in the header).
+style). Three details the Styler cannot write are added afterwards, each by a small function that says why:
+:func:`_booktabs_rules` (rules between row groups), :func:`_reference_rules` (the rule above a block of reference
+rows) and :func:`_name_row_axes` (the row-axis names in the header).
+
+Reference rows (``Table.reference``: the reference predictors, ``reports/tables.yaml`` ``references``) are italic
+in both formats and never bold; the LaTeX sets them apart with a rule, the Markdown lists the table's
+``flags`` (:func:`reports.tables.reference_flags`) under it.
 """
 
 from __future__ import annotations
@@ -81,6 +86,8 @@ def caption(t: Table, over: str, latex: bool) -> str:
         text = text[_group_end(text, len("\\textbf")):].lstrip()
     if t.spec.get("kind", "stats") != "values":
         text += " " + describe_over(over, t.n_train, t.n_eval)
+    if t.note and any(t.reference):
+        text += " " + t.note
     if t.missing:
         text += " --- marks a missing run."
     elif any(c is None for row in t.cells for c in row) and t.spec.get("kind", "stats") != "values":
@@ -91,26 +98,29 @@ def caption(t: Table, over: str, latex: bool) -> str:
 # --- LaTeX -------------------------------------------------------------------------------------------------------
 
 
-def _axis_index(entries: Sequence[tuple[Entry, ...]], n_axes: int) -> pd.Index:
+def _axis_index(entries: Sequence[tuple[Entry, ...]], n_axes: int, italic: Sequence[bool] = ()) -> pd.Index:
     """The LaTeX labels of ``t.rows``/``t.cols`` as an index (a MultiIndex for several axes, so that the Styler
-    groups repeated outer labels)."""
-    labels = [tuple(e.latex for e in tup) for tup in entries]
+    groups repeated outer labels); in the rows flagged ``italic``, every label but the outermost (of several) is
+    ``\\textit``."""
+    labels = [tuple(rf"\textit{{{e.latex}}}" if italic and italic[i] and (k > 0 or n_axes == 1) else e.latex
+                    for k, e in enumerate(tup)) for i, tup in enumerate(entries)]
     return pd.MultiIndex.from_tuples(labels) if n_axes > 1 else pd.Index([lab[0] for lab in labels])
 
 
 def to_latex(t: Table, over: str, specs: Mapping[str, Any] | None = None) -> str:
     """A ``table`` environment: booktabs rules, row-axis labels in the first columns (their axis names
     in the last header row, from ``specs``), best cells bold."""
-    index, columns = _axis_index(t.rows, len(t.row_axes)), _axis_index(t.cols, len(t.col_axes))
-    bold = pd.DataFrame([["textbf: --rwrap;" if b else "" for b in row] for row in t.best], index=index,
-                        columns=columns)
+    ref = t.reference or [False] * len(t.rows)
+    index, columns = _axis_index(t.rows, len(t.row_axes), ref), _axis_index(t.cols, len(t.col_axes))
+    bold = pd.DataFrame([["textit: --rwrap;" if r else "textbf: --rwrap;" if b else "" for b in row]
+                         for row, r in zip(t.best, ref, strict=True)], index=index, columns=columns)
     styler = pd.DataFrame(t.text_latex, index=index, columns=columns).style.apply(lambda _: bold, axis=None)
     n_cols = len(t.row_axes) + len(t.cols)
     tex = styler.to_latex(hrules=True, column_format="l" * len(t.row_axes) + "c" * len(t.cols),
                           caption=caption(t, over, latex=True), label=t.spec.get("label"), position="t",
                           position_float="centering", multirow_align="naive", multicol_align="c",
                           clines="skip-last;data" if len(t.row_axes) > 1 else None)
-    tex = _booktabs_rules(tex, n_cols)
+    tex = _reference_rules(_booktabs_rules(tex, n_cols), ref, len(t.row_axes), n_cols)
     if specs is not None:  # "Dataset & Method & Acc ..." like the paper, instead of empty corner cells
         tex = _name_row_axes(tex, [axis_name(specs, a) for a in t.row_axes])
     return tex
@@ -150,6 +160,33 @@ def _booktabs_rules(tex: str, n_cols: int) -> str:
     return "\n".join(out)
 
 
+def _is_rule(line: str) -> bool:
+    return line.startswith(("\\midrule", "\\cmidrule", "\\toprule", "\\bottomrule"))
+
+
+def _reference_rules(tex: str, reference: Sequence[bool], n_row_axes: int, n_cols: int) -> str:
+    """A rule above each block of reference rows that the group rules do not already separate.
+
+    Why after the Styler: its rules follow the index levels, and a reference block of a two-axis table (Table 2:
+    dataset, method) changes no level but the last one, which ``clines="skip-last;..."`` never rules. The rule is
+    ``\\cmidrule(l){2-n}`` below the block's outermost label (``\\midrule`` in a one-axis table), none where a rule
+    line already ends the previous group (Table 5: the ``ref.`` middle label starts a group of its own).
+    """
+    if not any(reference):
+        return tex
+    head, sep, body = tex.partition("\n\\midrule\n")  # the first \midrule ends the header
+    rule = "\\midrule" if n_row_axes == 1 else f"\\cmidrule(l){{2-{n_cols}}}"
+    out: list[str] = []
+    i = -1  # the body row of the line
+    for line in body.split("\n"):
+        if line.endswith(" \\\\") and i + 1 < len(reference):
+            i += 1
+            if reference[i] and i > 0 and not reference[i - 1] and out and not _is_rule(out[-1]):
+                out.append(rule)
+        out.append(line)
+    return head + sep + "\n".join(out)
+
+
 def _name_row_axes(tex: str, names: Sequence[str]) -> str:
     """The row-axis ``names`` in the first cells of the last header row (``Dataset & Method & Acc ...``).
 
@@ -186,7 +223,12 @@ def to_markdown(t: Table, specs: Mapping[str, Any], over: str) -> str:
         shown = [lab if prev[: k + 1] != tuple(labels[: k + 1]) else "" for k, lab in enumerate(labels)]
         prev = tuple(labels)
         cells = [f"**{x}**" if b else x for x, b in zip(t.text_md[i], t.best[i], strict=True)]
+        if t.reference and t.reference[i]:  # a reference row: italic, never bold
+            shown = [f"*{x}*" if x else x for x in shown]
+            cells = [f"*{x}*" for x in t.text_md[i]]
         lines.append("| " + " | ".join(map(_md_cell, shown + cells)) + " |")
+    if t.flags:
+        lines += ["", *(f"**Check:** {f}" + ("  " if k + 1 < len(t.flags) else "") for k, f in enumerate(t.flags))]
     return "\n".join(lines) + "\n"
 
 
@@ -202,6 +244,6 @@ def to_frame(t: Table, specs: Mapping[str, Any]) -> pd.DataFrame:
             rec.update({k: t.select[i][j].get(k, "") for k in ("dataset", "method", "backbone", "ablation")})
             rec.update(metric=t.metric[i][j] or "", mean=None if st is None else st.mean,
                        std=None if st is None else st.std, n=0 if st is None else st.n, text=t.text_md[i][j],
-                       best=t.best[i][j])
+                       best=t.best[i][j], reference=bool(t.reference and t.reference[i]))
             recs.append(rec)
     return pd.DataFrame(recs)

@@ -1,7 +1,9 @@
 """``python -m reports.reproduce [--scale smoke|default|paper] [overrides...]``: one command for all tables.
 
 Derives from the table specs every (dataset, method, backbone, ablation) group that Tables 2-6
-need on the scale's datasets, runs each for the scale's training seeds with ``wat.run.execute`` (a
+need on the scale's datasets (the reference rows of Tables 2, 5 and 6 included: GT oracle, label-blind,
+nearest neighbour, evaluated in seconds without training; not in a ``report: curves`` scale), runs each
+for the scale's training seeds with ``wat.run.execute`` (a
 finished run is not retrained, and is copied into the scale's experiment if it finished elsewhere;
 an interrupted one resumes; DLow trains its first stage itself), all nested under one MLflow parent
 run in the scale's experiment, then
@@ -65,7 +67,9 @@ def plan_jobs(specs: Mapping[str, Any], plan: Mapping[str, Any], scale: str) -> 
     sc = plan["scales"][scale]
     if scale_over(plan, scale) not in OVER:
         raise SpecError(f"reports/reproduce.yaml: scales.{scale}.over must be one of {list(OVER)}, got {sc['over']!r}")
-    groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, scale_tables(plan, scale)))
+    # the reference rows (seconds each: nothing is trained) in every scale that makes tables
+    groups = table_groups(build_all(specs, pd.DataFrame(), sc["datasets"], "eval", 0, scale_tables(plan, scale)),
+                          references=sc.get("report") != "curves")
     return [Job(dict(g), int(seed)) for seed in sc["seeds"] for g in groups]
 
 

@@ -1,9 +1,11 @@
-"""Tables from declarative specs (``reports/tables.yaml``): cells, best values, missing runs.
+"""Tables from declarative specs (``reports/tables.yaml``): cells, best values, missing runs, reference rows.
 
 ``build_table`` turns one spec and the runs into a :class:`Table` (numbers, not text); ``render``
 writes it as LaTeX, Markdown and CSV. Nothing here knows a particular table: rows and columns are
 products of axes, every axis entry adds a run selector and/or the cell's metric (module docstring of
-the YAML file).
+the YAML file). A table's ``references`` (the reference predictors of ``baselines/reference.py``) add rows
+below each block of its outermost row axis: their own selector instead of the table's filter, never bold,
+and checked against the methods by :func:`reference_flags`.
 """
 
 from __future__ import annotations
@@ -45,6 +47,8 @@ class Entry:
     better: str | None = None
     decimals: int | None = None
     value: str | None = None
+    role: str | None = None
+    metric_as: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -53,7 +57,9 @@ class Table:
 
     ``text_md[i][j]`` / ``text_latex[i][j]`` hold the printed cells, ``best[i][j]`` whether the cell is
     bold, ``missing`` the selectors of groups with no finished run, ``n_train``/``n_eval`` the
-    (min, max) number of training runs / evaluation values behind the cells.
+    (min, max) number of training runs / evaluation values behind the cells. ``reference[i]`` says whether
+    row ``i`` is a reference predictor's (never bold), ``flags`` the lines :func:`reference_flags` raised on
+    them, ``note`` what the caption says about them.
     """
 
     name: str
@@ -71,6 +77,9 @@ class Table:
     n_eval: tuple[int, int] = (0, 0)
     select: list[list[dict[str, str]]] = field(default_factory=list)
     metric: list[list[str | None]] = field(default_factory=list)
+    reference: list[bool] = field(default_factory=list)
+    flags: list[str] = field(default_factory=list)
+    note: str = ""
 
 
 def load_specs(path: str | Path | None = None) -> dict[str, Any]:
@@ -89,7 +98,7 @@ def _entry(key: str, raw: Mapping[str, Any]) -> Entry:
     return Entry(key=key, latex=str(raw.get("latex", key)), md=str(raw.get("md", raw.get("latex", key))),
                  select={k: str(v) for k, v in (raw.get("select") or {}).items()}, metric=raw.get("metric"),
                  vars=dict(raw.get("vars") or {}), better=raw.get("better"), decimals=raw.get("decimals"),
-                 value=raw.get("value"))
+                 value=raw.get("value"), role=raw.get("role"), metric_as=dict(raw.get("metric_as") or {}))
 
 
 def dataset_entry(specs: Mapping[str, Any], name: str) -> Entry:
@@ -133,6 +142,107 @@ def _merge(filt: Mapping[str, str], entries: Sequence[Entry], where: str) -> tup
     return sel, carrier
 
 
+REFERENCE_FILLER = Entry(key="ref", latex="ref.", md="ref.")
+"""The label of a reference row on the row axes between the outermost one and the last (Table 5: the backbone)."""
+
+
+def with_references(rows: list[tuple[Entry, ...]], refs: Sequence[Entry]) -> tuple[list[tuple[Entry, ...]], list[bool]]:
+    """``rows`` with the reference rows after each block of the outermost row axis (after all rows for a
+    one-axis table), and the mask of the reference rows.
+
+    A reference row is ``(outer entry, ref. ..., reference entry)``: it keeps the block's outermost entry (its
+    dataset), :data:`REFERENCE_FILLER` on the middle axes and the reference on the last one.
+    """
+    if not refs or not rows:  # no dataset to show: no reference row either
+        return rows, [False] * len(rows)
+    if len(rows[0]) == 1:
+        return [*rows, *((e,) for e in refs)], [False] * len(rows) + [True] * len(refs)
+    out: list[tuple[Entry, ...]] = []
+    mask: list[bool] = []
+    for _, block in itertools.groupby(rows, key=lambda r: r[0].key):
+        block = list(block)
+        outer, middle = block[0][0], (REFERENCE_FILLER,) * (len(block[0]) - 2)
+        out += [*block, *((outer, *middle, e) for e in refs)]
+        mask += [False] * len(block) + [True] * len(refs)
+    return out, mask
+
+
+def reference_flags(where: str, methods: Mapping[str, Mapping[str, float]], oracle: Mapping[str, float] | None,
+                    label_blind: Mapping[str, float] | None, chance: float | None, decimals: Mapping[str, int]
+                    ) -> list[str]:
+    """What the reference rows say is wrong with a block of a table (one line each; none when all is well).
+
+    A method's own-label Acc (``acc_own``) above the GT oracle's, or its ``fid_tr`` / ``fid_te`` below the
+    oracle's, cannot be earned (the oracle predicts the GT future: the ceiling of ``acc_own``, the floor of the
+    FIDs): the classifier, its statistics or the protocol is suspect. The label-blind continuation's other-label
+    Acc (``acc_other``) above chance (``100 / #actions``) means Acc rewards futures that ignore the label.
+    Values are compared as printed (rounded to ``decimals[metric]``, 2 if absent); a missing value flags nothing.
+
+    Args:
+        where: the block's name (e.g. the dataset), the start of every line.
+        methods: row label -> metric -> mean (``acc_own``, ``fid_tr``, ``fid_te``) of the methods' rows.
+        oracle: the GT oracle row's means, or None.
+        label_blind: the label-blind row's means (``acc_other``), or None.
+        chance: ``100 / #actions``, or None.
+        decimals: printed decimals per metric.
+
+    Returns:
+        The flag lines, methods in their order first.
+    """
+    def shown(vals: Mapping[str, float] | None, m: str) -> float | None:
+        v = None if vals is None else vals.get(m)
+        return None if v is None or v != v else round(float(v), int(decimals.get(m, 2)))
+
+    out = []
+    for name, vals in methods.items():
+        for m, word, beyond in (("acc_own", "above", lambda a, o: a > o), ("fid_tr", "below", lambda a, o: a < o),
+                                ("fid_te", "below", lambda a, o: a < o)):
+            a, o = shown(vals, m), shown(oracle, m)
+            if a is not None and o is not None and beyond(a, o):
+                out.append(f"{where}: {name} has {m} {a} {word} the GT oracle's {o}: a prediction cannot beat the "
+                           "GT future (check the classifier, its statistics, the protocol)")
+    blind = shown(label_blind, "acc_other")
+    if blind is not None and chance is not None and blind > round(chance, int(decimals.get("acc_other", 2))):
+        out.append(f"{where}: the label-blind continuation has acc_other {blind} above chance ({chance:.1f} = "
+                   "100 / #actions): Acc rewards futures that ignore the label")
+    return out
+
+
+FLAG_METRICS = ("acc_own", "acc_other", "fid_tr", "fid_te")
+"""The metrics :func:`reference_flags` reads."""
+
+
+def _table_flags(t: Table, specs: Mapping[str, Any], runs: pd.DataFrame, over: str, ddof: int) -> list[str]:
+    """:func:`reference_flags` for every block of the outermost row axis of ``t`` (the whole table for one axis),
+    on the runs of each row (its selector) aggregated as the cells are."""
+    decimals = {m: int((specs.get("metrics") or {}).get(m, {}).get("decimals", 2)) for m in FLAG_METRICS}
+    blocks: dict[str, list[int]] = {}
+    for i, r in enumerate(t.rows):
+        blocks.setdefault(r[0].md if len(r) > 1 else t.name, []).append(i)
+    out = []
+    for where, idx in blocks.items():
+        methods: dict[str, dict[str, float]] = {}
+        roles: dict[str, dict[str, float]] = {}
+        chance = None
+        for i in idx:
+            group = select_runs(runs, t.select[i][0]) if t.select[i] else runs.iloc[0:0]
+            vals = {}
+            for m in FLAG_METRICS:
+                st = aggregate(group, m, over, ddof) if not group.empty else None
+                if st is not None:
+                    vals[m] = st.mean
+            if not t.reference[i]:
+                methods[" ".join(e.md for e in t.rows[i][1:]) or t.rows[i][0].md] = vals
+                continue
+            role = str(t.rows[i][-1].role)
+            roles[role] = vals
+            if role == "label_blind" and not group.empty and "metrics.data_actions" in group:
+                actions = group["metrics.data_actions"].dropna()
+                chance = 100.0 / float(actions.iloc[0]) if len(actions) else None
+        out += reference_flags(where, methods, roles.get("oracle"), roles.get("label_blind"), chance, decimals)
+    return out
+
+
 def _fmt(stat: Stat | None, decimals: int, latex: bool) -> str:
     """A cell: ``wat.metrics.stats.format_mean_std`` (Markdown: with a plain ``±``); a dash when missing."""
     if stat is None:
@@ -159,16 +269,19 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
     rows = list(itertools.product(*[axis_entries(specs, t, a, datasets) for a in row_axes]))
     cols = list(itertools.product(*[axis_entries(specs, t, a, datasets) for a in col_axes]))
     kind = t.get("kind", "stats")
+    refs = axis_entries(specs, t, "references", datasets) if t.get("references") and kind != "values" else []
+    rows, is_ref = with_references(rows, refs)
     filt = t.get("filter") or {}
-    out = Table(name, t, row_axes, col_axes, rows, cols, [], [], [], [], [])
+    out = Table(name, t, row_axes, col_axes, rows, cols, [], [], [], [], [], reference=is_ref,
+                note=str(specs.get("reference_note", "")) if refs else "")
     missing: dict[tuple[tuple[str, str], ...], dict[str, str]] = {}
     n_tr: list[int] = []
     n_ev: list[int] = []
-    for r in rows:
+    for r, ref in zip(rows, is_ref, strict=True):
         crow, mrow, lrow, srow, metrow = [], [], [], [], []
         for c in cols:
             where = f"{name} cell ({', '.join(e.key for e in (*r, *c))})"
-            sel, carrier = _merge(filt, (*r, *c), where)
+            sel, carrier = _merge({} if ref else filt, (*r, *c), where)  # a reference row: its own selector
             if carrier is None:
                 raise SpecError(f"{where}: no axis sets a metric")
             group = select_runs(runs, sel)
@@ -185,6 +298,8 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
                 raise SpecError(f"{where}: the selector {sel} matches {len(keys)} groups of runs; select "
                                 f"{', '.join(k for k in GROUP if k not in sel)} in the spec")
             metric = carrier.metric.format(**{k: v for e in (*r, *c) for k, v in e.vars.items()})
+            for e in r:  # a row that shows another metric in this column (the GT oracle's Acc: acc_own)
+                metric = e.metric_as.get(metric, metric)
             stat = aggregate(group, metric, over, ddof) if not group.empty else None
             if group.empty:
                 missing[tuple(sorted(sel.items()))] = sel
@@ -206,16 +321,20 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
     out.n_train = (min(n_tr), max(n_tr)) if n_tr else (0, 0)
     out.n_eval = (min(n_ev), max(n_ev)) if n_ev else (0, 0)
     out.best = _best(out, t.get("best_within", None) if kind != "values" else None)
+    out.flags = _table_flags(out, specs, runs, over, ddof) if refs and not runs.empty else []
     return out
 
 
-def table_groups(tables: Sequence[Table]) -> list[dict[str, str]]:
-    """The distinct (dataset, method, backbone, ablation) selectors of the tables' statistics cells, in order."""
+def table_groups(tables: Sequence[Table], references: bool = True) -> list[dict[str, str]]:
+    """The distinct (dataset, method, backbone, ablation) selectors of the tables' statistics cells, in order
+    (without the reference rows' if not ``references``)."""
     groups: list[dict[str, str]] = []
     for t in tables:
         if t.spec.get("kind", "stats") == "values":
             continue
-        for row in t.select:
+        for i, row in enumerate(t.select):
+            if not references and t.reference[i]:
+                continue
             for sel in row:
                 g = {k: sel[k] for k in GROUP if k in sel}
                 if g not in groups:
@@ -254,6 +373,8 @@ def _best(t: Table, within: Sequence[str] | None) -> list[list[bool]]:
         blocks: dict[tuple[str, ...], list[int]] = {}
         carriers: dict[tuple[str, ...], Entry] = {}
         for i, r in enumerate(t.rows):
+            if t.reference and t.reference[i]:  # a reference row never competes
+                continue
             carrier = next(e for e in (*r, *col) if e.metric is not None)  # rows of one block share it
             key = (*(r[p].key for p in pos), carrier.key)
             blocks.setdefault(key, []).append(i)

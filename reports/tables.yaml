@@ -7,6 +7,9 @@
 # Axis kinds: `dataset` (the datasets present in the runs, in `datasets` order, or --datasets),
 # `metric`, and named entry lists (`methods`, `backbones`, ...). `best_within`: row axes whose values
 # must match for two rows to compete for the bold best value of a column (null: no bold).
+# `references`: entries of the `references` list added as italic rows below each block of the outermost
+# row axis (their own selector, not the table's filter; never bold); `metric_as` makes a row show another
+# metric in a column; the flags of reports.tables.reference_flags are printed under the table.
 
 axis_names:  # header of a row axis (Markdown / CSV column name)
   dataset: Dataset
@@ -39,8 +42,8 @@ metrics:  # better: higher | lower | null (no bold); decimals as in the paper
   ade: {latex: '$ADE\downarrow$', md: "ADE ↓", better: lower, decimals: 2}
   # the diagnostics table (not in the paper; docs/evaluation.md)
   acc_gtlen: {latex: 'Acc@GT len.', md: "Acc@GT len.", better: null, decimals: 1}
-  diag_acc_prior: {latex: 'Acc GT label', md: "Acc GT label", better: null, decimals: 1}
-  diag_acc_other_labels: {latex: 'Acc other labels', md: "Acc other labels", better: null, decimals: 1}
+  acc_own: {latex: 'Acc GT label', md: "Acc GT label", better: null, decimals: 1}
+  acc_other: {latex: 'Acc other labels', md: "Acc other labels", better: null, decimals: 1}
   diag_acc_posterior: {latex: 'Acc posterior', md: "Acc posterior", better: null, decimals: 1}
   pred_len: {latex: 'pred. len.', md: "pred. len.", better: null, decimals: 1}
   gt_len: {latex: 'GT len.', md: "GT len.", better: null, decimals: 1}
@@ -51,6 +54,21 @@ methods:  # baselines ignore the backbone; their runs carry the default (rnn)
   actor: {latex: "ACTOR [42]", md: "ACTOR", select: {method: actor, backbone: rnn}}
   wat_rnn: {latex: "Ours (RNN)", md: "Ours (RNN)", select: {method: wat, backbone: rnn}}
   wat_tran: {latex: "Ours (Tran.)", md: "Ours (Tran.)", select: {method: wat, backbone: transformer}}
+
+# Reference rows (baselines/reference.py; docs/baselines.md, "Reference predictors"): not methods, never
+# bold. `role` tells reports.tables.reference_flags which row is which. The GT oracle's Acc is its own-label
+# Acc (it ignores the label; its other-label Acc is not a ceiling of anything).
+references:
+  oracle: {latex: "GT oracle", md: "GT oracle", role: oracle, metric_as: {acc: acc_own},
+           select: {method: oracle, backbone: rnn, ablation: both}}
+  label_blind: {latex: "Label-blind", md: "Label-blind", role: label_blind,
+                select: {method: label_blind, backbone: rnn, ablation: both}}
+  neighbour: {latex: "Nearest neighbour", md: "Nearest neighbour", role: neighbour,
+              select: {method: neighbour, backbone: rnn, ablation: both}}
+reference_note: >-
+  Italic rows are reference predictors, not methods (never bold): the GT oracle (the history's own GT
+  future; its Acc is the own-label Acc, the ceiling of a method's), the label-blind continuation (the same
+  future for every label) and the nearest training neighbour (a training clip joined as a pseudo transition).
 
 backbones:
   rnn: {latex: "RNN", md: "RNN", select: {backbone: rnn}}
@@ -108,6 +126,7 @@ tables:
     rows: [dataset, methods]
     columns: [metrics]
     metrics: [acc, fid_tr, fid_te, div_w, div]
+    references: [oracle, label_blind, neighbour]
     best_within: [dataset]
   table3:
     title: "Results of prediction accuracy"
@@ -138,6 +157,7 @@ tables:
     rows: [dataset, backbones, ablations5]
     columns: [metrics]
     metrics: [acc, fid_tr, fid_te, div_w, div]
+    references: [oracle, label_blind, neighbour]
     best_within: [dataset, backbones]
   table6:
     title: "Ablation studies (gt-transi vs weakly-sup)"
@@ -150,6 +170,7 @@ tables:
     rows: [dataset, backbones, ablations6]
     columns: [metrics]
     metrics: [acc, fid_tr, fid_te, div_w, div]
+    references: [oracle, label_blind, neighbour]
     best_within: [dataset, backbones]
   diagnostics:
     title: "Diagnostics: does it stop, does it follow the label, does its prior cover its posterior"
@@ -162,5 +183,5 @@ tables:
     filter: {ablation: both}
     rows: [dataset, methods]
     columns: [metrics]
-    metrics: [acc, acc_gtlen, diag_acc_prior, diag_acc_other_labels, diag_acc_posterior, pred_len, gt_len]
+    metrics: [acc, acc_gtlen, acc_own, acc_other, diag_acc_posterior, pred_len, gt_len]
     best_within: null

@@ -14,7 +14,7 @@ import pytest
 
 from reports.aggregate import Stat
 from reports.render import _plain, caption, to_latex, to_markdown
-from reports.tables import Entry, SpecError, Table
+from reports.tables import Entry, SpecError, Table, with_references
 from wat.metrics.stats import format_mean_std
 
 SPECS = {"axis_names": {"dataset": "Dataset", "methods": "Method", "backbones": "Backbone"}}
@@ -27,16 +27,20 @@ LABELS = {  # axis -> (key, LaTeX label, Markdown label)
 }
 
 
+REFERENCES = [Entry(key="o", latex="Oracle", md="Oracle"), Entry(key="n", latex="NN", md="NN")]
+
+
 def make_table(row_axes: Sequence[str], col_axes: Sequence[str] = ("metrics",), empty: Sequence[int] = (),
-               labels: dict | None = None) -> Table:
-    """A table with every product of the axes' entries; the rows in ``empty`` have no run; the best cells follow a
-    fixed pattern (never an empty one)."""
+               labels: dict | None = None, references: Sequence[Entry] = ()) -> Table:
+    """A table with every product of the axes' entries (and ``references`` after each outermost block); the rows
+    in ``empty`` have no run; the best cells follow a fixed pattern (never an empty one; reference rows included,
+    so that the renderer is seen not to bold them)."""
     labels = {**LABELS, **(labels or {})}
 
     def entries(axis: str) -> list[Entry]:
         return [Entry(key=k, latex=lx, md=md) for k, lx, md in labels[axis]]
 
-    rows = list(itertools.product(*map(entries, row_axes)))
+    rows, is_ref = with_references(list(itertools.product(*map(entries, row_axes))), references)
     cols = list(itertools.product(*map(entries, col_axes)))
     cells = [[None if i in empty else Stat(10.0 + i + 0.5 * j, 0.1 * (j + 1), 2) for j in range(len(cols))]
              for i in range(len(rows))]
@@ -48,7 +52,8 @@ def make_table(row_axes: Sequence[str], col_axes: Sequence[str] = ("metrics",), 
             "label": "tab:toy"}
     missing = [{"dataset": "a"}] if empty else []
     return Table("toy", spec, list(row_axes), list(col_axes), rows, cols, cells, text_md, text_latex, best, missing,
-                 n_train=(2, 2), n_eval=(3, 3))
+                 n_train=(2, 2), n_eval=(3, 3), reference=is_ref, note="Italic rows: references." * bool(references),
+                 flags=["Set-A: a flag."] * bool(references))
 
 
 # --- parsing ---------------------------------------------------------------------------------------------------
@@ -255,6 +260,34 @@ def test_markdown_rows_have_the_header_cells(table: Table) -> None:
         labels = tuple(e.md for e in table.rows[i])
         assert row[:k] == [lab if prev[: m + 1] != labels[: m + 1] else "" for m, lab in enumerate(labels)]
         prev = labels
+
+
+@pytest.mark.parametrize("row_axes", [["methods"], ["dataset", "methods"], ["dataset", "backbones", "methods"]])
+def test_reference_rows_are_italic_set_apart_and_never_bold(row_axes: list[str]) -> None:
+    """After each outermost block (the whole table for one axis): the references, italic, never bold, below a rule
+    (``\\midrule`` for one axis, else ``\\cmidrule(l){2-n}``, a single one); the caption's note; the flags under
+    the Markdown table."""
+    t = make_table(row_axes, references=REFERENCES)
+    n_blocks = 1 if len(row_axes) == 1 else 2
+    assert sum(t.reference) == 2 * n_blocks and len(t.rows) == len(t.reference)
+    p = parse(to_latex(t, "eval", SPECS))
+    assert len(p["body"]) == len(t.rows)
+    n = len(row_axes) + len(t.cols)
+    for i, (cells, ref) in enumerate(zip(p["body"], t.reference, strict=True)):
+        values = cells[len(row_axes):]
+        assert all(c.startswith(r"\textit{") for c in values) == ref
+        assert not (ref and any("textbf" in c for c in values))
+        if ref:
+            assert cells[len(row_axes) - 1] == rf"\textit{{{t.rows[i][-1].latex}}}"
+        if ref and not t.reference[i - 1]:  # the first reference row of a block: a rule above it
+            assert p["after"][i - 1] == (r"\midrule" if len(row_axes) == 1 else rf"\cmidrule(l){{2-{n}}}")
+    assert "Italic rows: references." in caption(t, "eval", latex=True)
+    md = to_markdown(t, SPECS, "eval").split("\n")
+    rows = [line for line in md if line.startswith("| ")][1:]
+    for line, ref in zip(rows, t.reference, strict=True):
+        cells = split_cells(line[1:-1], "|")[len(row_axes):]
+        assert all(c.startswith("*") and not c.startswith("**") for c in cells) == ref
+    assert md[-2] == "**Check:** Set-A: a flag."
 
 
 def test_markdown_escapes_pipes_in_labels() -> None:

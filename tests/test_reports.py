@@ -21,17 +21,18 @@ from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
 from reports.reproduce import load_plan, plan_jobs
 from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds
-from reports.tables import SpecError, build_table, load_specs
+from reports.tables import SpecError, build_table, load_specs, reference_flags
 
 GOLDEN = Path(__file__).with_name("golden") / "reports"
 EVAL_SEEDS = (1, 2)
 BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5,
-        "acc_gtlen": 40.0, "diag_acc_prior": 70.0, "diag_acc_other_labels": 30.0, "diag_acc_posterior": 75.0,
+        "acc_gtlen": 40.0, "acc_own": 70.0, "acc_other": 30.0, "diag_acc_posterior": 75.0,
         "pred_len": 60.0, "gt_len": 66.0}
 METRICS = [*BASE, *(f"step{s}_{m}" for s in range(1, 6) for m in ("acc", "fid_tr", "fid_te", "div_w", "div"))]
 # (dataset, method, backbone, ablation, training seeds), in the order that gives each its group index `gi`:
-# 0-4 the Table-2 methods on synthetic, 5-12 the Table 5/6 ablations (RNN, then Transformer), 13-14 GRAB-like.
-# ACTOR is absent; (synthetic, wat, transformer, no_padding), group 7, lacks training seed 1.
+# 0-4 the Table-2 methods on synthetic, 5-12 the Table 5/6 ablations (RNN, then Transformer), 13-14 GRAB-like,
+# 15-17 the reference rows on synthetic. ACTOR is absent; (synthetic, wat, transformer, no_padding), group 7, lacks
+# training seed 1; GRAB-like has no reference run.
 _ABLATION_PAIRS = (("no_padding", "no_weakly_sup"), ("gt_transi", "gt_transi_weakly_sup"))
 GROUPS = [
     *(("synthetic", m, b, "both", (0, 1)) for m, b in
@@ -39,13 +40,18 @@ GROUPS = [
     *(("synthetic", "wat", b, a, (0,) if (b, a) == ("transformer", "no_padding") else (0, 1))
       for pair in _ABLATION_PAIRS for b in ("rnn", "transformer") for a in pair),
     *(("synthetic_grab", m, "rnn", "both", (0, 1)) for m in ("wat", "act2mot")),
+    *(("synthetic", m, "rnn", "both", (0, 1)) for m in ("oracle", "label_blind", "neighbour")),
 ]
+REF_BASE = {"oracle": {"acc_own": 80.0, "fid_tr": -7.0, "fid_te": -7.0}}
+"""The GT oracle's fixture bases: its own-label Acc above every method's, its FIDs below (no flag); the
+label-blind row's acc_other (30 + 0.5 * 16 + ...) is above chance (100 / 6): flagged."""
 OVERRIDES = "trainer=debug eval=quick tracking.experiment=fixture"
 
 
 def value(metric: str, gi: int, seed: int, ev: int) -> float:
     """Fixture value: ``BASE + 0.5 * group index + training seed + 0.2 on evaluation seed 2``."""
     base = BASE[metric.split("_", 1)[1] if metric.startswith("step") else metric]
+    base = REF_BASE.get(GROUPS[gi][1], {}).get(metric, base)
     step = int(metric[4]) if metric.startswith("step") else 0
     return base + 0.5 * gi + 1.0 * seed + 0.2 * (ev == 2) + 0.1 * step
 
@@ -234,7 +240,15 @@ def test_table2_cells_best_values_and_missing_runs(store: tuple[str, pd.DataFram
     assert set(grab.loc[grab["col_metrics"] == "Acc ↑", "Method"]) == {"Act2Mot"}
     missing = df[df["n"] == 0]
     assert set(zip(missing["Dataset"], missing["Method"], strict=True)) == {
-        ("Synthetic", "ACTOR"), ("GRAB-like", "ACTOR"), ("GRAB-like", "DLow"), ("GRAB-like", "Ours (Tran.)")}
+        ("Synthetic", "ACTOR"), ("GRAB-like", "ACTOR"), ("GRAB-like", "DLow"), ("GRAB-like", "Ours (Tran.)"),
+        *(("GRAB-like", r) for r in REFERENCE_LABELS)}
+    # the reference rows below each dataset's methods: never bold (the oracle has the best Acc and FIDs here)
+    refs = df[df["reference"]]
+    assert set(refs["Method"]) == set(REFERENCE_LABELS) and not refs["best"].any()
+    oracle_acc = refs[(refs["Dataset"] == "Synthetic") & (refs["Method"] == "GT oracle") & (refs["col_metrics"] ==
+                                                                                           "Acc ↑")]
+    assert oracle_acc["metric"].item() == "acc_own" and oracle_acc["text"].item() == "88.1 ± 0.1"  # 80 + 7.5 + 0.6
+    assert [r[1].md for r in t.rows[:8]] == [*METHOD_LABELS, *REFERENCE_LABELS]
     assert (missing["text"] == "—").all()
     assert t.text_latex[2][0] == "---" and "missing run" in to_latex(t, "eval")
 
@@ -244,6 +258,7 @@ def test_table2_cells_best_values_and_missing_runs(store: tuple[str, pd.DataFram
 DATASET_LABELS = {"Synthetic": "synthetic", "GRAB-like": "synthetic_grab"}
 METHOD_LABELS = {"Act2Mot": ("act2mot", "rnn"), "DLow": ("dlow", "rnn"), "ACTOR": ("actor", "rnn"),
                  "Ours (RNN)": ("wat", "rnn"), "Ours (Tran.)": ("wat", "transformer")}
+REFERENCE_LABELS = {"GT oracle": "oracle", "Label-blind": "label_blind", "Nearest neighbour": "neighbour"}
 BACKBONE_LABELS = {"RNN": "rnn", "Tran.": "transformer"}
 ABLATION5_LABELS = {"w/o padding": "no_padding", "w/o weakly-sup": "no_weakly_sup", "w/ both": "both"}
 METRIC_LABELS = {"Acc ↑": "acc", "FID_tr ↓": "fid_tr", "FID_te ↓": "fid_te", "Div_w ↑": "div_w", "Div ↑": "div"}
@@ -254,14 +269,17 @@ def expected_cells(name: str) -> list[tuple[dict[str, str], tuple[str, str, str,
     """Every cell of Table 2 / 5: its labels (tidy-frame columns) and (dataset, method, backbone, ablation, metric)."""
     cells = []
     for dl, dataset in DATASET_LABELS.items():
-        if name == "table2":  # rows dataset x method, ablation 'both'
+        if name == "table2":  # rows dataset x method, ablation 'both', then the references
             rows = [({"Method": ml}, (m, b, "both")) for ml, (m, b) in METHOD_LABELS.items()]
-        else:  # table5: rows dataset x backbone x ablation, method WAT
+            rows += [({"Method": rl}, (r, "rnn", "both")) for rl, r in REFERENCE_LABELS.items()]
+        else:  # table5: rows dataset x backbone x ablation, method WAT, then the references ("ref." backbone)
             rows = [({"Backbone": bl, "Ablation": al}, ("wat", b, a))
                     for bl, b in BACKBONE_LABELS.items() for al, a in ABLATION5_LABELS.items()]
+            rows += [({"Backbone": "ref.", "Ablation": rl}, (r, "rnn", "both")) for rl, r in REFERENCE_LABELS.items()]
         for labels, group in rows:
             for col, metric in METRIC_LABELS.items():
-                cells.append(({"Dataset": dl, **labels, "col_metrics": col}, (dataset, *group, metric)))
+                shown = "acc_own" if (group[0], metric) == ("oracle", "acc") else metric  # the oracle's Acc
+                cells.append(({"Dataset": dl, **labels, "col_metrics": col}, (dataset, *group, shown)))
     return cells
 
 
@@ -279,7 +297,8 @@ def expected_stat(dataset: str, method: str, backbone: str, ablation: str, metri
     v = np.array([[value(metric, gi, s, e) for e in EVAL_SEEDS] for s in seeds])  # (training, evaluation seeds)
     pop = {"eval": v.mean(axis=0), "train": v.mean(axis=1), "both": v.reshape(-1)}[over]
     if over == "eval":  # the same in closed form: + 0.2 on one of the two evaluation seeds
-        assert (pop.mean(), pop.std()) == pytest.approx((BASE[metric] + 0.5 * gi + np.mean(seeds) + 0.1, 0.1))
+        base = REF_BASE.get(method, {}).get(metric, BASE[metric])
+        assert (pop.mean(), pop.std()) == pytest.approx((base + 0.5 * gi + np.mean(seeds) + 0.1, 0.1))
     return float(pop.mean()), float(pop.std(ddof=0)), int(pop.size)
 
 
@@ -324,6 +343,46 @@ def test_table2_and_table5_cells_follow_the_fixture_formula(store: tuple[str, pd
             assert row["n"] == n and row["text"] == f"{mean:.{d}f} ± {std:.{d}f}", (where, labels, row["text"])
 
 
+def test_reference_flags_on_hand_made_values() -> None:
+    dec = {"acc_own": 1, "acc_other": 1, "fid_tr": 2, "fid_te": 2}
+    oracle = {"acc_own": 90.0, "fid_tr": 1.0, "fid_te": 2.0}
+    methods = {"A": {"acc_own": 89.96, "fid_tr": 1.004, "fid_te": 2.5},  # as printed 90.0 and 1.00: equal, no flag
+               "B": {"acc_own": 91.0, "fid_tr": 0.5, "fid_te": 2.0},  # above on own-label Acc, below on FID_tr
+               "C": {"fid_te": 1.99}}  # below on FID_te; no acc_own: nothing said about it
+    flags = reference_flags("Synthetic", methods, oracle, {"acc_other": 16.6}, 100 / 6, dec)
+    assert flags == [
+        "Synthetic: B has acc_own 91.0 above the GT oracle's 90.0: a prediction cannot beat the GT future "
+        "(check the classifier, its statistics, the protocol)",
+        "Synthetic: B has fid_tr 0.5 below the GT oracle's 1.0: a prediction cannot beat the GT future "
+        "(check the classifier, its statistics, the protocol)",
+        "Synthetic: C has fid_te 1.99 below the GT oracle's 2.0: a prediction cannot beat the GT future "
+        "(check the classifier, its statistics, the protocol)"]
+    (blind,) = reference_flags("NTU", {}, None, {"acc_other": 16.8}, 100 / 6, dec)
+    assert blind.startswith("NTU: the label-blind continuation has acc_other 16.8 above chance (16.7 = 100 / #actions)")
+    assert reference_flags("NTU", {}, None, {"acc_other": 16.66}, 100 / 6, dec) == []  # 16.7, chance as printed
+    assert reference_flags("NTU", methods, None, None, None, dec) == []  # no reference run: nothing to check
+
+
+def test_reference_flags_of_a_built_table(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    """The fixture's label-blind row (acc_other 30 + 0.5 * 16 + 0.6 = 38.6) is above chance (100 / 6 actions);
+    a method's own-label Acc raised above the oracle's (88.1) is flagged too, under the Markdown table."""
+    _, runs = store
+    t = build_table("table2", specs, runs, ["synthetic", "synthetic_grab"], "eval")
+    assert t.flags == ["Synthetic: the label-blind continuation has acc_other 38.6 above chance (16.7 = 100 / "
+                       "#actions): Acc rewards futures that ignore the label"]
+    assert "**Check:** Synthetic: the label-blind" in to_markdown(t, specs, "eval")
+    raised = runs.copy()
+    wat_rnn = (raised["tags.method"] == "wat") & (raised["tags.backbone"] == "rnn") & \
+        (raised["tags.ablation"] == "both")
+    for col in [c for c in raised if c.startswith("metrics.acc_own")]:
+        raised.loc[wat_rnn & (raised["tags.dataset"] == "synthetic"), col] = 95.0
+    t = build_table("table2", specs, raised, ["synthetic", "synthetic_grab"], "eval")
+    assert t.flags[0].startswith("Synthetic: Ours (RNN) has acc_own 95.0 above the GT oracle's 88.1") and \
+        len(t.flags) == 2
+    (t5,) = build_all(specs, raised, ["synthetic"], "eval", 0, ["table5"])  # Table 5: the RNN block's WAT row
+    assert t5.flags[0].startswith("Synthetic: RNN w/ both has acc_own 95.0 above the GT oracle's 88.1")
+
+
 def test_table6_lists_only_datasets_with_real_transitions(store: tuple[str, pd.DataFrame], specs: dict) -> None:
     _, runs = store
     (t,) = build_all(specs, runs, ["synthetic", "synthetic_grab"], "eval", 0, ["table6"])
@@ -366,7 +425,7 @@ def test_bad_specs_fail_with_one_clear_error(store: tuple[str, pd.DataFrame], sp
                                                          {"method": "wat", "ablation": "both"}}}}, runs, ["synthetic"])
     # a reproduction scale's `over` is checked before any run trains
     plan = load_plan()
-    assert plan["scales"]["converged"]["over"] == "both" and len(plan_jobs(specs, plan, "converged")) == 39
+    assert plan["scales"]["converged"]["over"] == "both" and len(plan_jobs(specs, plan, "converged")) == 48
     plan["scales"]["smoke"]["over"] = "seeds"
     with pytest.raises(SpecError, match="scales.smoke.over must be one of \\['eval', 'train', 'both'\\], got 'seeds'"):
         plan_jobs(specs, plan, "smoke")
@@ -419,7 +478,7 @@ def test_build_cli_writes_everything_or_nothing(store: tuple[str, pd.DataFrame],
     for n in range(1, 7):
         assert {(out / f"table{n}.{ext}").exists() for ext in ("tex", "md", "csv")} == {True}
     assert "method=actor" in (out / "missing.txt").read_text()
-    assert pd.read_csv(out / "table2.csv").shape[0] == 2 * 5 * 5  # datasets x methods x metrics, one row per cell
+    assert pd.read_csv(out / "table2.csv").shape[0] == 2 * 8 * 5  # datasets x (methods + references) x metrics
     assert not list(out.glob(".build-*"))
     # an experiment without finished runs: one line, nothing written; a table without datasets is skipped
     assert main(["--tracking-uri", uri, "--experiment", "empty", "--out", str(tmp_path / "e")]) == 1
@@ -443,7 +502,7 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     timings = pd.read_csv(tmp_path / "rep" / "timings.csv")
-    assert len(timings) == 13 and (timings["status"] == "finished").all()
+    assert len(timings) == 16 and (timings["status"] == "finished").all()  # 13 methods' rows + 3 references
     assert timings.set_index("run")["seconds"]["synthetic/wat-rnn/both seed 0"] < 5  # not retrained
     (ad_hoc,) = mlflow_runs(tmp_path / "out" / "mlflow.db")["run_id"]  # experiment "wat"
     rep = mlflow_runs(tmp_path / "out" / "mlflow.db", "reproduce-smoke")
@@ -451,7 +510,8 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
     assert len(copy) == 1 and copy["tags.method"].item() == "wat" and copy["status"].item() == "FINISHED"
     parent = rep[rep["tags.kind"] == "reproduce"]["run_id"].item()
     assert (rep[rep["tags.kind"] != "reproduce"]["tags.mlflow.parentRunId"] == parent).all()
-    assert sorted(rep["tags.method"].dropna().unique()) == ["act2mot", "actor", "dlow", "dlow_vae", "wat"]
+    assert sorted(rep["tags.method"].dropna().unique()) == ["act2mot", "actor", "dlow", "dlow_vae", "label_blind",
+                                                            "neighbour", "oracle", "wat"]
     t2 = (tmp_path / "rep" / "table2.md").read_text()
     assert "—" not in t2 and "Ours (RNN)" in t2 and (tmp_path / "rep" / "missing.txt").read_text() == ""
     assert (tmp_path / "rep" / "figures" / "sequence_synthetic.png").exists()
@@ -464,6 +524,6 @@ def test_smoke_reproduction_runs_every_table(tmp_path: Path) -> None:
                            timeout=300)
     # nothing retrained: every run (in the scale's two worker processes) says so; the seconds are a worker's
     # first imports at most
-    assert again.returncode == 0 and again.stderr.count("not retrained") == 13, again.stderr[-3000:]
+    assert again.returncode == 0 and again.stderr.count("not retrained") == 16, again.stderr[-3000:]
     assert pd.read_csv(tmp_path / "rep" / "timings.csv")["seconds"].max() < 30
     assert "over 1 training seed (each averaged over" in (tmp_path / "rep" / "table2.md").read_text()  # --over train
