@@ -308,7 +308,9 @@ def test_synthetic_statistics(synthetic_splits: tuple) -> None:
         assert lens.max() / lens.min() >= 1.8  # lengths vary within an action
         for s in train.sequences[a]:
             assert s.shape[1] == 72 and np.isfinite(s).all()
-            np.testing.assert_allclose(s[-3:], s[-1:].repeat(3, 0), atol=1e-6)  # settles at its end
+            # the clip ends where the motion ends: no rest tail, it still moves above δ in its last window
+            tail = s[-data_cfg["stop"]["window"]:]
+            assert np.linalg.norm(tail - tail.mean(0), axis=1).mean() > data_cfg["stop"]["threshold"]
             assert np.abs(np.diff(s, axis=0)).max() < 0.5  # no frame-to-frame jumps
     # subject-based split: no subject in both splits
     z_tr = read_npz(train.path)["subjects"].item()

@@ -20,7 +20,7 @@ LAYERS = [
     {"wat.models"},
     {"wat.train"},
     {"wat.eval_classifier"},
-    {"wat.evaluate"},
+    {"wat.evaluate", "wat.oracle"},
     {"wat.run"},
 ]
 RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}

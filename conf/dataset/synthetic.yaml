@@ -20,6 +20,7 @@ synthetic:
   reps: 4
   duration_scale: 0.75
   jitter: 0.0
+  sway: [0.6, 0.75]         # idle sway speed, rad/s (> stop.threshold x fps: the GT moves until its end)
   amplitude: 0.25
   tempo: 0.2
   posture: 0.08

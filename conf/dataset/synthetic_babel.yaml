@@ -23,6 +23,7 @@ synthetic:
   reps: 3
   duration_scale: 1.0
   jitter: 0.0
+  sway: [1.0, 1.25]         # idle sway speed, rad/s (> stop.threshold x fps: the GT moves until its end)
   amplitude: 0.25
   tempo: 0.2
   posture: 0.08

@@ -8,11 +8,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from wat.data.dataset import MotionDataset
 from wat.data.synthetic import SyntheticSpec, ensure_synthetic
 from wat.data.training_sampler import TrainingSampler, prediction_horizon
 from wat.errors import DataError
+from wat.metrics.stop import calibrate_threshold, threshold_grid
 
 
 def synthetic_spec(data_cfg: Mapping[str, Any]) -> SyntheticSpec:
@@ -25,6 +27,7 @@ def synthetic_spec(data_cfg: Mapping[str, Any]) -> SyntheticSpec:
         candidate_window_fraction=float(data_cfg["sampler"]["window_fraction"]),
         candidate_window_min=int(data_cfg["sampler"]["window_min"]),
         transition_frames=tuple(gen.pop("transition_frames")),  # type: ignore[arg-type]
+        sway=tuple(gen.pop("sway")),  # type: ignore[arg-type]
         **gen,
     )
 
@@ -125,3 +128,34 @@ def make_sampler(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> Trainin
 def horizon_of(data_cfg: Mapping[str, Any]) -> int:
     """The prediction horizon ``H`` of a dataset config (:func:`wat.data.training_sampler.prediction_horizon`)."""
     return prediction_horizon(int(data_cfg["max_len"]), int(data_cfg["t_his"]), int(data_cfg["sampler"]["padding"]))
+
+
+STOP_TOLERANCE = 2
+"""Frames either side of a GT sequence's recorded end within which its eq.-8 stop counts as right (the GT
+oracle of the stop criterion: ``wat.oracle``, ``dataset.stop.threshold: auto``)."""
+
+
+def oracle_timeline(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The GT sequences as a perfect prediction's timeline ``(N, max_len + P, D)`` float64, and their last frames.
+
+    ``max_len + P`` = history plus horizon, the timeline the evaluation stops predictions on; the frames after
+    each sequence's end repeat its last pose (:meth:`MotionDataset.padded`).
+    """
+    length = int(data_cfg["max_len"]) + int(data_cfg["sampler"]["padding"])
+    motion, end, _ = dataset.padded(max(length, int(data_cfg["max_len"]) + int(data_cfg["stop"]["window"])))
+    return torch.from_numpy(motion).double(), torch.from_numpy(end)
+
+
+def resolve_stop_threshold(data_cfg: Mapping[str, Any], data_dir: str) -> float:
+    """``dataset.stop.threshold: auto``: the δ of eq. 8 at which the *training* GT stops at its recorded ends.
+
+    Loads the training split (generating the embedded data if needed) and returns
+    :func:`wat.metrics.stop.calibrate_threshold` on its sequences followed by static frames, with the
+    dataset's window and ``min_len`` and a tolerance of :data:`STOP_TOLERANCE` frames, rounded to 3
+    significant digits. The test split is never read. ``python -m wat.oracle`` reports how well it fits.
+    """
+    train = load_split(data_cfg, data_dir, "train", with_transitions=False)
+    motion, end = oracle_timeline(train, data_cfg)
+    delta, _ = calibrate_threshold(motion, end, int(data_cfg["stop"]["window"]), int(data_cfg["min_len"]),
+                                   threshold_grid(), STOP_TOLERANCE)
+    return float(f"{delta:.3g}")

@@ -9,21 +9,26 @@
 * **transition gap**: median distance between a history's last pose and the nearest opening frame of
   sequences of *other* actions vs the *same* action, and the resulting ``T0`` distribution;
 * **length spread**: per-action min/median/max and the max/min ratio;
-* **settling**: share of sequences whose last ``window`` frames pass the variance stop test of eq. 8
-  (``v < threshold``, the dataset's own stop threshold), i.e. where the stop criterion applies;
+* **the GT oracle of the stop** (:func:`stop_oracle`): eq. 8 with the dataset's window, δ and ``min_len``
+  on every GT sequence followed by static frames (a perfect prediction): the share stopped within
+  ±``STOP_TOLERANCE`` frames of its recorded end and the mean signed error (``python -m wat.oracle`` adds
+  the evaluation classifier's reading);
 * **smoothness**: 99th percentile and max of the per-frame pose change (a physical speed limit);
 * **transition coverage**: ordered action pairs with real transitions, of all ``A(A-1)``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from wat.data.candidates import nearest_frame_distances
 from wat.data.dataset import MotionDataset
+from wat.data.loading import STOP_TOLERANCE, oracle_timeline
 from wat.data.training_sampler import resolve_step, transition_length
+from wat.metrics.stop import end_errors
 
 
 def _history_features(dataset: MotionDataset) -> tuple[np.ndarray, np.ndarray]:
@@ -59,10 +64,37 @@ def table1_statistics(train: MotionDataset, test: MotionDataset) -> dict[str, fl
             "data_transition_pairs": float(len(pairs)), "data_actions": float(len(train.actions))}
 
 
+def stop_oracle(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Eq. 8 on the GT sequences of ``dataset`` followed by static frames up to the evaluation timeline.
+
+    A perfect prediction is the GT future and then stillness; the protocol measures what it claims only if
+    such a prediction is stopped where its motion ends (:func:`wat.metrics.stop.end_errors`, the dataset's
+    ``stop.window``, ``stop.threshold`` (a number) and ``min_len``).
+
+    Returns:
+        ``n``, ``within`` (share with ``|j* − end| <= STOP_TOLERANCE``), ``mean_error`` (mean ``j* − end``,
+        frames; negative: stopped inside the motion), ``early`` (share with ``j* − end < −STOP_TOLERANCE``),
+        ``min_error``, ``mean_future`` (mean recorded future length ``T − t_his``), ``mean_stopped_future``
+        (mean ``j* − t_his + 1``) and ``worst``: the action with the most early stops and their count.
+    """
+    motion, end = oracle_timeline(dataset, data_cfg)
+    stop = data_cfg["stop"]
+    err = end_errors(motion, end, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"])).numpy()
+    labels = np.concatenate([[a] * len(dataset.sequences[a]) for a in dataset.actions])
+    early = err < -STOP_TOLERANCE
+    per_action = {a: int(early[labels == a].sum()) for a in dataset.actions}
+    worst = max(per_action, key=lambda a: per_action[a])
+    future = end.numpy() - dataset.t_his + 1
+    return {"n": int(len(err)), "within": float(np.mean(np.abs(err) <= STOP_TOLERANCE)),
+            "mean_error": float(err.mean()), "early": float(early.mean()), "min_error": int(err.min()),
+            "mean_future": float(future.mean()), "mean_stopped_future": float(np.mean(future + err)),
+            "worst": {"action": worst, "early": per_action[worst]}}
+
+
 def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: float, window_min: int,
-              step: float | str, step_quantile: float, max_t0: int, stop_window: int,
-              stop_threshold: float) -> dict[str, Any]:
-    """Statistics of a dataset (see the module docstring). All values are plain Python types."""
+              step: float | str, step_quantile: float, max_t0: int, data_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Statistics of a dataset (see the module docstring; ``data_cfg``: its config node, for the stop oracle).
+    All values are plain Python types."""
     t1 = table1_statistics(train, test)
     tr_len, te_len = train.lengths(), test.lengths()
     per_action = {}
@@ -82,8 +114,7 @@ def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: flo
                 t0s.extend(transition_length(x, step_v, max_t0) for x in dmin)
     all_seqs = [s for seqs in train.sequences.values() for s in seqs]
     disp = np.concatenate([np.linalg.norm(np.diff(s, axis=0), axis=1) for s in all_seqs])
-    tails = [s[-stop_window:] for s in all_seqs]
-    settled = np.mean([np.linalg.norm(t - t.mean(0), axis=1).mean() < stop_threshold for t in tails])
+    oracle = {split: stop_oracle(d, data_cfg) for split, d in (("train", train), ("test", test))}
     n_pairs = len(train.actions) * (len(train.actions) - 1)
     t0 = np.array(t0s)
     return {
@@ -101,7 +132,8 @@ def summarize(train: MotionDataset, test: MotionDataset, *, window_fraction: flo
         "t0_mean": round(float(t0.mean()), 2) if t0.size else None,
         "t0_capped_share": round(float((t0 >= max_t0).mean()), 3) if t0.size else None,
         "length_ratio_median": round(float(np.median([v["ratio"] for v in per_action.values()])), 2),
-        "settled_share": round(float(settled), 3),
+        "gt_stop_within": {k: round(v["within"], 3) for k, v in oracle.items()},
+        "gt_stop_mean_error": {k: round(v["mean_error"], 2) for k, v in oracle.items()},
         "frame_speed_p99": round(float(np.quantile(disp, 0.99)), 4),
         "frame_speed_max": round(float(disp.max()), 4),
         "per_action_length": per_action,

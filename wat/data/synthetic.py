@@ -39,9 +39,16 @@ from wat.files import exclusive
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
+"""Part of the cache key. 2: clips end where the action ends (no static tail: the rest is what padding P
+adds), and an idle sway keeps every motion above the stop threshold until its end (docs/synthetic-data.md)."""
 N_SMPL = 72
 MAX_SPEED = 9.0  # rad/s, per axis-angle component (fast sports motion; elite throws reach ~2x that)
+SWAY_JOINTS = (1, 2, 3, 6, 9, 12, 13, 14, 15, 16, 17, 18)
+"""Joints of the idle sway (hips, spine, neck, collars, head, shoulders, left elbow): each sways on its x and z
+axes in quadrature, so the sway's speed (norm over all its channels) is constant."""
+SWAY_HZ = (0.7, 1.1)
+"""Range of a subject's sway frequency (Hz)."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +67,10 @@ class SyntheticSpec:
         max_len: longest sequence in frames (durations are clipped to it).
         t_his: history length (used to build ``data_cand``).
         jitter: std of i.i.d. Gaussian sensor noise per dim and frame (NTU/VIBE-like), radians.
+        sway: ``[lo, hi]`` speed of the idle sway in rad/s (norm over its channels; each repetition draws
+            one). People never hold perfectly still: the sway keeps the ground truth moving through holds
+            and slow settles until its recorded end, so eq. 8 stops it there. It must exceed the preset's
+            stop threshold δ per frame (``lo / fps > δ``; ``docs/synthetic-data.md``).
         amplitude: subject amplitude spread (scale ~ U(1 - a, 1 + a)).
         tempo: subject tempo spread (factor ~ U(1 - t, 1 + t)).
         posture: std of the per-subject posture offset (radians, body joints).
@@ -86,6 +97,7 @@ class SyntheticSpec:
     max_len: int
     t_his: int
     jitter: float
+    sway: tuple[float, float]
     amplitude: float
     tempo: float
     posture: float
@@ -110,6 +122,9 @@ class SyntheticSpec:
             raise ValueError("dataset.synthetic.test_subjects must be between 1 and n_subjects - 1")
         if self.min_len <= self.t_his:
             raise ValueError("dataset.synthetic.min_len must exceed t_his")
+        if not 0.0 <= self.sway[0] <= self.sway[1]:
+            raise ValueError(f"dataset.synthetic.sway must be [lo, hi] with 0 <= lo <= hi (rad/s), "
+                             f"got {list(self.sway)}")
 
     def digest(self) -> str:
         """Stable hash of the spec and the generator version (names the cache folder)."""
@@ -152,6 +167,9 @@ class _Style:
     phase: float
     settle: float
     lead: float
+    sway: float  # speed, rad/s
+    sway_hz: float
+    sway_phase: np.ndarray  # (len(SWAY_JOINTS),)
 
 
 def synthesize(action: Action, n_frames: int, style: _Style, fps: int) -> np.ndarray:
@@ -163,11 +181,15 @@ def synthesize(action: Action, n_frames: int, style: _Style, fps: int) -> np.nda
         style: amplitude/tempo/posture/heading of this subject and repetition.
         fps: frame rate.
 
+    The action's own components come to rest at the settle frame ``style.settle * (T - 1)`` (``u = 1``); the
+    idle sway (:data:`SWAY_JOINTS`) never stops. The recorded clip is cut at the settle frame
+    (:meth:`_Subject.motion`), so it ends where the action ends and never holds still before.
+
     Returns:
-        ``(T, 72)`` float64 axis-angle poses. Static (zero velocity) after the settle point.
+        ``(T, 72)`` float64 axis-angle poses.
     """
     t = np.arange(n_frames, dtype=np.float64)
-    t_end = style.settle * (n_frames - 1)  # the motion is static from this frame on
+    t_end = style.settle * (n_frames - 1)  # the action's own components are at rest from this frame on
     lead = style.lead * t_end  # > 0: the clip starts before the action; < 0: in its course
     u = (t - lead) / max(t_end - lead, 1.0)  # normalised action time, >= 1 once settled
     blend = _smooth(u)[:, None]
@@ -185,6 +207,13 @@ def synthesize(action: Action, n_frames: int, style: _Style, fps: int) -> np.nda
         g = env if gate == "env" else gates[int(gate)]
         pose[:, 3 * j + ax] += style.amplitude * amp * g * np.sin(2 * np.pi * freq * sec + phase + style.phase)
     pose[:, 3 * ROOT + Y] += style.heading
+    # idle sway: x and z of each joint in quadrature, speed style.sway (rad/s) over its 2 * J channels
+    w = 2 * np.pi * style.sway_hz
+    amp = style.sway / (w * np.sqrt(len(SWAY_JOINTS)))
+    theta = w * t[:, None] / fps + style.sway_phase[None, :]  # (T, J)
+    joints = np.asarray(SWAY_JOINTS)
+    pose[:, 3 * joints + 0] += amp * np.sin(theta)
+    pose[:, 3 * joints + 2] += amp * np.cos(theta)
     return pose
 
 
@@ -219,6 +248,7 @@ class _Subject:
         self.offset = offset
         self.heading = rng.uniform(-spec.heading, spec.heading)
         self.finger_curl = rng.uniform(0.1, 0.4)
+        self.sway_hz = rng.uniform(*SWAY_HZ)
 
     def style(self, rng: np.random.Generator) -> _Style:
         v = self.spec.rep_variation
@@ -230,10 +260,17 @@ class _Subject:
             phase=rng.uniform(-0.6, 0.6),
             settle=rng.uniform(0.78, 0.9),
             lead=rng.uniform(-0.1, 0.3),
+            sway=rng.uniform(*self.spec.sway),
+            sway_hz=self.sway_hz,
+            sway_phase=rng.uniform(0.0, 2 * np.pi, len(SWAY_JOINTS)),
         )
 
     def motion(self, action_name: str, rng: np.random.Generator) -> np.ndarray:
-        """A full single-action sequence ``(T, 72)`` (float64, before jitter)."""
+        """A single-action sequence ``(T, 72)`` (float64, before jitter), ending at its settle frame.
+
+        The recipe is played over ``n`` frames drawn from the action's duration; the clip keeps the frames up
+        to the settle point (78-90 % of ``n``: where the action's own motion ends), at least ``min_len``.
+        """
         spec = self.spec
         action = ACTIONS[action_name]
         style = self.style(rng)
@@ -247,7 +284,7 @@ class _Subject:
         while (speed := np.abs(np.diff(pose, axis=0)).max()) > limit and n < spec.max_len:
             n = min(spec.max_len, int(np.ceil(n * speed / limit * 1.02)))
             pose = synthesize(action, n, style, spec.fps)
-        return pose
+        return pose[: max(spec.min_len, int(np.floor(style.settle * (n - 1))) + 1)]
 
 
 def _finish(pose: np.ndarray, subject: _Subject, rng: np.random.Generator) -> tuple[np.ndarray, int]:
