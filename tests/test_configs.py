@@ -168,6 +168,9 @@ def check_model(model: Predictor, cfg: dict[str, Any], k: int = 2) -> None:
     data_cfg = cfg["dataset"]
     d, n_action = data_cfg["n_features"], len(data_cfg["actions"])
     assert isinstance(model, Predictor)
+    if not model.learns:  # a reference predictor (baselines/reference.py): parameter-free, samples once attached
+        assert model.reference and next(model.parameters(), None) is None
+        return  # its sampling is tested by hand in tests/test_reference.py
     assert sum(p.numel() for p in model.parameters() if p.requires_grad) > 0
     for part in (model, getattr(model, "backbone", None), getattr(model, "net", None), getattr(model, "vae", None)):
         if part is not None and hasattr(part, "n_features"):

@@ -9,8 +9,8 @@ chain_steps: 5              # Table 4: 5-action recursions (0 disables)
 chain_histories_per_action: 4
 fid_mode: paper             # paper: non-centred second moments (official) | standard: centred covariances
 figure_samples: 4           # samples per label from one fixed history, logged for the report figures
-# acc with codes from the method's posterior of the GT future vs from its prior (diag_acc_*; own
-# random streams: the other metrics do not change)
+# acc with codes from the method's posterior of the GT future (diag_acc_posterior, diag_pred_len_posterior;
+# own random streams: the other metrics do not change; acc_own / acc_other are always computed)
 diagnostics: true
 # also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
 # test split is evaluated once, at the end (eval.test)

@@ -8,8 +8,8 @@ chain_steps: 2
 chain_histories_per_action: 1
 fid_mode: paper
 figure_samples: 2
-# acc with codes from the method's posterior of the GT future vs from its prior (diag_acc_*; own
-# random streams: the other metrics do not change)
+# acc with codes from the method's posterior of the GT future (diag_acc_posterior, diag_pred_len_posterior;
+# own random streams: the other metrics do not change; acc_own / acc_other are always computed)
 diagnostics: true
 # also run the protocol on the validation split (metrics val_*: the selection/sweep objectives); the
 # test split is evaluated once, at the end (eval.test)

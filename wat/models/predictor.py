@@ -79,7 +79,7 @@ class Predictor(nn.Module, abc.ABC):
     def sample_posterior(self, batch: MotionBatch, k: int, generator: torch.Generator | None) -> Tensor | None:
         """Draw ``k`` futures per row with ``z`` from the posterior ``q(z | GT future)``, not the prior.
 
-        A diagnostic (``wat.evaluate``: ``acc_posterior`` vs ``acc_prior``): if codes of the encoded GT
+        A diagnostic (``wat.evaluate``: ``diag_acc_posterior`` vs ``acc_own``): if codes of the encoded GT
         futures perform the label and codes of the prior do not, the prior/posterior gap is the cause.
 
         Args:
