@@ -232,3 +232,13 @@ def test_reports_refuse_a_table_of_mixed_data_or_evaluators(caplog: pytest.LogCa
     with caplog.at_level(logging.WARNING, "reports"):
         check_identity(_frame([("x", a, e), ("x", b, e)]), allow_mixed=True)
     assert any("different data_sha256" in r.getMessage() for r in caplog.records)
+
+
+def test_an_auto_stop_threshold_is_hashed_and_logged_as_its_number(base: tuple[Path, object]) -> None:
+    from wat.data.loading import resolve_stop_threshold
+    from wat.run import prepare
+
+    _, resolved, chash = prepare(_cfg(base[0], ["dataset.stop.threshold=auto"]))
+    delta = resolved["dataset"]["stop"]["threshold"]
+    assert isinstance(delta, float) and delta == resolve_stop_threshold(resolved["dataset"], str(base[0] / "data"))
+    assert prepare(_cfg(base[0], [f"dataset.stop.threshold={delta}"]))[2] == chash

@@ -31,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from wat.config import config_hash, expand_all, register_resolvers, with_overlays
 from wat.data.dataset import MotionDataset
-from wat.data.loading import carve_validation, load_split, make_sampler, split_paths
+from wat.data.loading import carve_validation, load_split, make_sampler, resolve_stop_threshold, split_paths
 from wat.data.summary import table1_statistics
 from wat.data.training_sampler import TrainingSampler
 from wat.errors import DataError
@@ -132,8 +132,7 @@ def load_data(data_cfg: Mapping[str, Any], data_dir: str) -> RunData:
     :func:`wat.data.loading.carve_validation`); the validation-loss sampler draws from it without gt
     transitions, at the training sampler's ``step``. The test split is never sampled from here.
     """
-    split_files = split_paths(data_cfg, data_dir)
-    tr_file = split_files["train"][1]
+    tr_file = split_paths(data_cfg, data_dir)["train"][1]
     with_tr = bool(data_cfg["sampler"]["gt_transi"]) or (tr_file is not None and tr_file.exists())
     training_split = load_split(data_cfg, data_dir, "train", with_transitions=with_tr)
     test = load_split(data_cfg, data_dir, "test", with_transitions=False)
@@ -209,7 +208,8 @@ def save_samples(path: Path, groups: dict[str, np.ndarray], show: dict[str, np.n
 
 
 def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
-    """The config a run really uses: absolute paths, the explicit tracking URI, method switches applied.
+    """The config a run really uses: absolute paths, the explicit tracking URI, method switches applied,
+    ``dataset.stop.threshold: auto`` replaced by its number (:func:`wat.data.loading.resolve_stop_threshold`).
 
     Returns:
         ``(cfg, resolved, config_hash)``: a modified copy of ``cfg``, its resolved plain form and its
@@ -230,6 +230,9 @@ def prepare(cfg: DictConfig) -> tuple[DictConfig, dict[str, Any], str]:
         OmegaConf.update(cfg, "checkpoint_sha256", file_sha256(ck), force_add=True)
     if not cfg.method.train_on_pseudo_transitions:
         OmegaConf.update(cfg, "dataset.sampler.weakly_sup", False)
+    if cfg.dataset.stop.threshold == "auto":  # calibrated on the training GT; hashed and logged as the number
+        OmegaConf.update(cfg, "dataset.stop.threshold",
+                         resolve_stop_threshold(OmegaConf.to_container(cfg.dataset, resolve=True), paths["data_dir"]))
     epochs, fix = cfg.trainer.get("epochs"), cfg.trainer.get("epochs_fix")
     if all(isinstance(v, int) and not isinstance(v, bool) for v in (epochs, fix)) and fix > epochs >= 1:
         # e.g. trainer.epochs=N alone below the trainer's epochs_fix: hashed and logged as clamped
