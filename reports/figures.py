@@ -7,6 +7,10 @@
   the GT label, one sample per label, and 5-action sequences (Ours (RNN), or the first method found).
 * ``distributions_<dataset>_<backbone>``: per ablation, the distribution of Div_w / Div over the
   (history, label) groups and of the predicted sequence lengths (all evaluation seeds).
+* ``lengths_<dataset>`` (and ``lengths_<dataset>.md``, the same numbers as a table): per action, the
+  variable length against the GT oracle (``wat.evaluate``: ``len_err``, ``len_corr``) for every method and
+  reference row: the signed error per action, and each history's mean own-label predicted length against
+  its GT-oracle length (:func:`action_lengths`, all evaluation seeds pooled).
 
 Each figure is written as PNG and PDF. Poses are read as SMPL axis-angle: 72-d as is, GRAB's
 165-d SMPL-X as its 22 body joints, shorter vectors zero-padded (missing joints at rest).
@@ -209,6 +213,82 @@ def distributions(samples: Mapping[str, dict[str, np.ndarray]], dataset: str, ba
     return _save(fig, folder, f"distributions_{dataset}_{backbone}")
 
 
+LENGTH_ARRAYS = ("groups_history_action", "groups_own_len", "groups_oracle_len")
+"""The artifact's per-history arrays behind the length metrics (``wat.evaluate.evaluate_seed``'s groups)."""
+
+
+def action_lengths(art: Mapping[str, np.ndarray]) -> pd.DataFrame:
+    """Per action and over all actions: ``n`` histories, ``len_err`` and ``len_corr`` of one run's artifact.
+
+    The values of :func:`wat.evaluate.length_agreement` on the histories of that action, every evaluation seed
+    pooled (``len_err`` of ``all`` equals the logged ``len_err``; its ``len_corr`` is the pooled correlation,
+    not the logged mean of the per-seed ones). NaN where undefined (a constant side, or one history).
+
+    Returns:
+        One row per action of ``art["actions"]`` then ``all``: columns ``action``, ``n``, ``len_err``, ``len_corr``.
+    """
+    import torch
+
+    from wat.evaluate import length_agreement
+
+    action = np.asarray(art["groups_history_action"])
+    own, oracle = torch.from_numpy(np.asarray(art["groups_own_len"], np.float64)), torch.from_numpy(
+        np.asarray(art["groups_oracle_len"], np.float64))
+    rows = []
+    for ai, name in [*enumerate(art["actions"].tolist()), (None, "all")]:
+        keep = torch.from_numpy(action == ai) if ai is not None else torch.ones(len(action), dtype=torch.bool)
+        err, corr = length_agreement(own[keep], oracle[keep]) if keep.any() else (float("nan"), float("nan"))
+        rows.append({"action": str(name), "n": int(keep.sum()), "len_err": err, "len_corr": corr})
+    return pd.DataFrame(rows)
+
+
+def lengths(samples: Mapping[str, dict[str, np.ndarray]], dataset: str, folder: Path) -> list[Path]:
+    """``lengths_<dataset>``: per action, predicted against GT-oracle length for every row of ``samples``
+    (label -> artifact with :data:`LENGTH_ARRAYS`), as a figure and as a Markdown table."""
+    import matplotlib.pyplot as plt
+
+    tables = {label: action_lengths(a) for label, a in samples.items()}
+    actions = next(iter(tables.values()))["action"].tolist()
+    fig, (ax_err, ax_xy) = plt.subplots(1, 2, figsize=(12, 3.6), gridspec_kw={"width_ratios": [3, 2]})
+    width = 0.8 / len(tables)
+    for i, (label, t) in enumerate(tables.items()):
+        ax_err.bar(np.arange(len(actions)) + (i - (len(tables) - 1) / 2) * width, t["len_err"], width, label=label)
+        a = samples[label]
+        ax_xy.scatter(a["groups_oracle_len"], a["groups_own_len"], s=6, alpha=0.5, label=label)
+    ax_err.axhline(0.0, color="k", lw=0.6)
+    ax_err.set_xticks(range(len(actions)), actions, rotation=30, ha="right", fontsize=8)
+    ax_err.set_title("mean own-label predicted − GT-oracle length (frames), per action", fontsize=9)
+    ax_err.legend(fontsize=7)
+    top = max(max(float(a["groups_oracle_len"].max()), float(a["groups_own_len"].max())) for a in samples.values())
+    ax_xy.plot([0, top], [0, top], color="k", lw=0.6)
+    ax_xy.set_xlabel("GT-oracle length (frames)", fontsize=8)
+    ax_xy.set_ylabel("mean own-label predicted length", fontsize=8)
+    ax_xy.set_title("per history (all evaluation seeds)", fontsize=9)
+    fig.suptitle(f"{dataset}: variable length against the GT oracle (eq. 8 on the GT future then static frames)",
+                 fontsize=9)
+    out = _save(fig, folder, f"lengths_{dataset}")
+    out.append(folder / f"lengths_{dataset}.md")
+    out[-1].write_text(length_table(tables, dataset))
+    return out
+
+
+def length_table(tables: Mapping[str, pd.DataFrame], dataset: str) -> str:
+    """The Markdown table of :func:`lengths`: one row per method, per action ``len_err (len_corr)``."""
+    actions = next(iter(tables.values()))["action"].tolist()
+
+    def cell(r: pd.Series) -> str:
+        corr = "n/a" if r["len_corr"] != r["len_corr"] else f"{r['len_corr']:.2f}"
+        return "—" if r["n"] == 0 else f"{r['len_err']:+.1f} ({corr})"
+
+    lines = [f"**{dataset}: length against the GT oracle.** Per action, the mean over histories of the mean "
+             "own-label predicted length minus the GT-oracle length (frames; negative: stops early) and, in "
+             "brackets, their Pearson correlation over the histories (n/a: a constant side); every evaluation "
+             "seed pooled, the lowest-seed run of each row.", "",
+             "| Method | " + " | ".join(actions) + " |", "|---|" + "---|" * len(actions)]
+    lines += [f"| {label} | " + " | ".join(cell(r) for _, r in t.iterrows()) + " |" for label, t in tables.items()]
+    return "\n".join(lines) + "\n"
+
+
 def draw_all(runs: pd.DataFrame, uri: str, specs: Mapping[str, Any], folder: Path,
              datasets: Sequence[str] | None = None) -> list[Path]:
     """Every figure the runs allow (a figure whose runs are all missing is skipped with a message)."""
@@ -229,6 +309,17 @@ def draw_all(runs: pd.DataFrame, uri: str, specs: Mapping[str, Any], folder: Pat
             if not per_method:
                 log.info("figures: no run with samples on %s", d)
                 continue
+            with_lengths = dict(per_method)
+            for entry in specs.get("references", {}).values():  # the GT oracle's row: len_err 0, len_corr 1
+                run = _pick(runs, {"dataset": d, **entry["select"]})
+                art = None if run is None else _load(uri, run, tmp, cache)
+                if art is not None:
+                    with_lengths[entry.get("md", entry.get("latex"))] = art
+            with_lengths = {k: a for k, a in with_lengths.items() if all(n in a for n in LENGTH_ARRAYS)}
+            if with_lengths:
+                out += lengths(with_lengths, d, folder)
+            else:
+                log.info("figures: no run on %s logged the per-history lengths (older runs); no lengths figure", d)
             ref = next(iter(per_method.values()))["show_history"]
             for label in [k for k, a in per_method.items() if a["show_history"].shape != ref.shape
                           or not np.allclose(a["show_history"], ref)]:

@@ -21,7 +21,7 @@ from typing import Any
 import pandas as pd
 
 from reports.aggregate import describe_over
-from reports.tables import Entry, SpecError, Table
+from reports.tables import UNDEFINED, Entry, SpecError, Table
 
 
 def axis_name(specs: Mapping[str, Any], axis: str) -> str:
@@ -90,8 +90,10 @@ def caption(t: Table, over: str, latex: bool) -> str:
         text += " " + t.note
     if t.missing:
         text += " --- marks a missing run."
-    elif any(c is None for row in t.cells for c in row) and t.spec.get("kind", "stats") != "values":
+    elif any(c == "—" for row in t.text_md for c in row) and t.spec.get("kind", "stats") != "values":
         text += " --- marks a metric the runs did not compute."
+    if any(c == UNDEFINED for row in t.text_md for c in row):
+        text += f" {UNDEFINED}: undefined (a correlation with a constant side)."
     return text if latex else _plain(text)
 
 

@@ -49,6 +49,7 @@ class Entry:
     value: str | None = None
     role: str | None = None
     metric_as: Mapping[str, str] = field(default_factory=dict)
+    undefined_with: str | None = None
 
 
 @dataclass
@@ -98,7 +99,8 @@ def _entry(key: str, raw: Mapping[str, Any]) -> Entry:
     return Entry(key=key, latex=str(raw.get("latex", key)), md=str(raw.get("md", raw.get("latex", key))),
                  select={k: str(v) for k, v in (raw.get("select") or {}).items()}, metric=raw.get("metric"),
                  vars=dict(raw.get("vars") or {}), better=raw.get("better"), decimals=raw.get("decimals"),
-                 value=raw.get("value"), role=raw.get("role"), metric_as=dict(raw.get("metric_as") or {}))
+                 value=raw.get("value"), role=raw.get("role"), metric_as=dict(raw.get("metric_as") or {}),
+                 undefined_with=raw.get("undefined_with"))
 
 
 def dataset_entry(specs: Mapping[str, Any], name: str) -> Entry:
@@ -243,6 +245,17 @@ def _table_flags(t: Table, specs: Mapping[str, Any], runs: pd.DataFrame, over: s
     return out
 
 
+UNDEFINED = "n/a"
+"""The cell of a metric its runs logged as NaN (undefined, e.g. ``len_corr`` of a constant predicted length)."""
+
+
+def _undefined(group: pd.DataFrame, carrier: Entry) -> bool:
+    """Whether a cell without a value is an undefined metric rather than a missing one: the carrier names a
+    sibling metric (``undefined_with``) that the group's runs logged, so they logged this one too, as NaN."""
+    col = f"metrics.{carrier.undefined_with}"
+    return carrier.undefined_with is not None and not group.empty and col in group and bool(group[col].notna().any())
+
+
 def _fmt(stat: Stat | None, decimals: int, latex: bool) -> str:
     """A cell: ``wat.metrics.stats.format_mean_std`` (Markdown: with a plain ``±``); a dash when missing."""
     if stat is None:
@@ -309,8 +322,12 @@ def build_table(name: str, specs: Mapping[str, Any], runs: pd.DataFrame, dataset
                     n_ev.append(len(seed_columns(group, metric)))
             dec = 2 if carrier.decimals is None else int(carrier.decimals)
             crow.append(stat)
-            mrow.append(_fmt(stat, dec, latex=False))
-            lrow.append(_fmt(stat, dec, latex=True))
+            if stat is None and _undefined(group, carrier):
+                mrow.append(UNDEFINED)
+                lrow.append(UNDEFINED)
+            else:
+                mrow.append(_fmt(stat, dec, latex=False))
+                lrow.append(_fmt(stat, dec, latex=True))
             metrow.append(metric)
         out.cells.append(crow)
         out.text_md.append(mrow)

@@ -10,6 +10,8 @@
 # `references`: entries of the `references` list added as italic rows below each block of the outermost
 # row axis (their own selector, not the table's filter; never bold); `metric_as` makes a row show another
 # metric in a column; the flags of reports.tables.reference_flags are printed under the table.
+# A metric's `undefined_with: <sibling>`: a cell whose runs logged the sibling but this metric as NaN
+# (undefined, not missing) shows n/a instead of a dash (reports.tables.UNDEFINED).
 
 axis_names:  # header of a row axis (Markdown / CSV column name)
   dataset: Dataset
@@ -46,7 +48,11 @@ metrics:  # better: higher | lower | null (no bold); decimals as in the paper
   acc_other: {latex: 'Acc other labels', md: "Acc other labels", better: null, decimals: 1}
   diag_acc_posterior: {latex: 'Acc posterior', md: "Acc posterior", better: null, decimals: 1}
   pred_len: {latex: 'pred. len.', md: "pred. len.", better: null, decimals: 1}
-  gt_len: {latex: 'GT len.', md: "GT len.", better: null, decimals: 1}
+  # length against the GT oracle (eq. 8 on the history's GT future then static frames; docs/evaluation.md);
+  # len_corr is NaN where a side is constant (a method that never stops): the cell shows n/a
+  oracle_len: {latex: 'oracle len.', md: "oracle len.", better: null, decimals: 1}
+  len_err: {latex: 'len. err.', md: "len. err.", better: null, decimals: 1}
+  len_corr: {latex: 'len. corr.', md: "len. corr.", better: null, decimals: 2, undefined_with: len_err}
 
 methods:  # baselines ignore the backbone; their runs carry the default (rnn)
   act2mot: {latex: "Act2Mot [17]", md: "Act2Mot", select: {method: act2mot, backbone: rnn}}
@@ -178,10 +184,13 @@ tables:
       \textbf{Diagnostics} (not in the paper). Acc at the variance stop and with every sample read at its
       history's GT length (Acc@GT len.); Acc of the samples drawn with the history's own label and with
       the other labels; Acc with the codes drawn from the posterior of the encoded GT future (methods with
-      an encoder); mean predicted and GT future lengths.
+      an encoder); the mean predicted future length (all labels), the GT-oracle length (the variance stop
+      of the history's own GT future followed by static frames), and against it per history the signed
+      error of the mean own-label predicted length (frames, negative: stops early) and their Pearson
+      correlation over the histories.
     label: tab:diagnostics
     filter: {ablation: both}
     rows: [dataset, methods]
     columns: [metrics]
-    metrics: [acc, acc_gtlen, acc_own, acc_other, diag_acc_posterior, pred_len, gt_len]
+    metrics: [acc, acc_gtlen, acc_own, acc_other, diag_acc_posterior, pred_len, oracle_len, len_err, len_corr]
     best_within: null

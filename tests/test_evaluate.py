@@ -11,7 +11,17 @@ from conftest import official_dataset_files, ramp, write_official
 
 from wat.data.candidates import build_candidates
 from wat.data.dataset import MotionDataset
-from wat.evaluate import evaluate, evaluate_chains, evaluate_seed, showcase
+from baselines.reference import GTOracle
+from wat.evaluate import (
+    draw_histories,
+    evaluate,
+    evaluate_chains,
+    evaluate_seed,
+    length_agreement,
+    oracle_lengths,
+    showcase,
+    static_futures,
+)
 from wat.metrics import frechet_distance
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
@@ -64,6 +74,12 @@ def test_protocol_values_on_a_scripted_predictor(test_split: MotionDataset) -> N
     # moves for 12 frames then is static: stop at the first frame whose 3-frame window is constant,
     # i.e. future frame index 11 -> timeline frame 5 + 11 = 16 -> predicted length 12
     assert m["pred_len"] == pytest.approx(12.0) and m["stopped"] == 1.0
+    # GT oracle: 'a' (a ramp to its end) stops at its recorded end, 25 future frames; 'b' (constant) at min_len:
+    # frame 7, 3 frames. A constant predicted length has no correlation; the error is 12 - oracle per history.
+    assert groups["history_action"].tolist() == [0, 0, 1, 1] and groups["oracle_len"].tolist() == [25, 25, 3, 3]
+    assert groups["own_len"].tolist() == [12.0] * 4
+    assert m["oracle_len"] == pytest.approx(14.0) and m["len_err"] == pytest.approx(-2.0)
+    assert np.isnan(m["len_corr"]) and "gt_len" not in m
     # samples differ by constant offsets 0.5 * (j - i) on dim 1: pair distances 0.5, 1.0, 0.5
     assert m["div"] == pytest.approx(2.0 / 3)
     assert m["div_w"] == pytest.approx(2.0 / 3)  # equal lengths, orthogonal offsets: the diagonal path
@@ -132,8 +148,8 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
     reads.clear()
     m2, _ = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=object())
     assert "diag_acc_posterior" not in m2 and m2["acc_own"] == 100.0
-    assert {k: v for k, v in m2.items() if not k.startswith("diag")} == \
-        {k: v for k, v in m.items() if not k.startswith("diag")}  # the diagnostics draw from their own streams
+    np.testing.assert_equal({k: v for k, v in m2.items() if not k.startswith("diag")},  # NaN equals NaN here
+                            {k: v for k, v in m.items() if not k.startswith("diag")})  # the diagnostics' own streams
 
 
 def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionDataset,
@@ -174,6 +190,76 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
     assert 0 < m["acc_own"] != m["acc_other"]  # the draw separates the two groups
 
 
+class Truncated(GTOracle):
+    """The GT oracle's future (a ramp that moves up to its end) frozen ``early`` frames before the end."""
+
+    def __init__(self, early: int) -> None:
+        super().__init__(splits=["test"])
+        self.early = early
+
+    def sample(self, history, action, k, horizon, generator):
+        y = super().sample(history, action, k, horizon, generator)  # (B, K, H, D)
+        moving = (y[:, 0] != y[:, 0, -1:]).any(-1).sum(-1)  # (B,) = T - 1: the frames before the last real one
+        src = torch.minimum(torch.arange(horizon)[None, :], (moving - self.early)[:, None])  # (B, H)
+        return torch.gather(y, 2, src[:, None, :, None].expand(-1, k, -1, y.shape[-1]))
+
+
+def ramps(tmp_path: Path) -> MotionDataset:
+    """Ramps of distinct lengths (15-30 frames) and starts (distinct history windows) that move up to their end."""
+    data = {"a": [ramp(n, 2, 0.3 * i, 0.1) for i, n in enumerate((20, 27, 30))],
+            "b": [ramp(n, 2, 10.0 + 0.3 * i, -0.1) for i, n in enumerate((15, 24))]}
+    write_official(tmp_path / "r.npz", data, build_candidates(data, 5, 0.1, 3, None))
+    return MotionDataset(path=str(tmp_path / "r.npz"), split="test", variant="arrays", stored_dim=2,
+                         feature_index=None, actions=["a", "b"], t_his=5, max_len=30, transition_path=None, source="",
+                         config_key="")
+
+
+def test_length_against_the_gt_oracle(tmp_path: Path) -> None:
+    """``len_err`` / ``len_corr`` by hand: the GT future itself gives 0 and 1, the same motion stopping n frames
+    early gives -n (and 1), a fixed length NaN; the oracle length is eq. 8 on ``[x; y_gt]``, not the recorded one."""
+    test_set = ramps(tmp_path)
+    ev = {**EV, "histories_per_action": 4, "chain_steps": 0}
+    hist = draw_histories(test_set, 4, np.random.default_rng(0))
+    recorded = np.array([len(s) - 5 for _, s in hist])  # ramps: eq. 8 stops at the recorded end
+    assert len(set(recorded.tolist())) > 2
+    for early in (0, 2, 3):
+        model = Truncated(early)
+        model.attach({"test": test_set})
+        m, groups = evaluate_seed(model, test_set, ev, DS, 0, torch.float64, classifier=None)
+        np.testing.assert_array_equal(groups["oracle_len"], recorded)
+        np.testing.assert_array_equal(groups["own_len"], recorded - early)
+        assert m["oracle_len"] == pytest.approx(recorded.mean()) and m["len_err"] == pytest.approx(-early)
+        assert m["len_corr"] == pytest.approx(1.0) and m["pred_len"] == pytest.approx(recorded.mean() - early)
+    m, _ = evaluate_seed(Scripted(move=12), test_set, ev, DS, 0, torch.float64, classifier=None)
+    assert m["len_err"] == pytest.approx(12 - recorded.mean()) and np.isnan(m["len_corr"])
+    # a method's own stop strategy does not change the oracle length (always eq. 8)
+    m2, groups2 = evaluate_seed(Scripted(move=12), test_set, ev, DS, 0, torch.float64, classifier=None,
+                                stop_fn=lambda full, action, gen: torch.full((len(full),), 5 + 9))
+    np.testing.assert_array_equal(groups2["oracle_len"], recorded)
+    assert m2["len_err"] == pytest.approx(10 - recorded.mean()) and m2["oracle_len"] == m["oracle_len"]
+
+
+def test_oracle_length_stops_inside_a_hold_and_never_without_static_frames() -> None:
+    """A GT that holds mid-motion is stopped at its hold (shorter than recorded); one that moves up to the horizon
+    never stops (length H); :func:`length_agreement` by hand."""
+    t_his, horizon = 2, 12
+    ds = {"min_len": 3, "stop": {"window": 3, "threshold": 1e-6}}
+    hold = torch.tensor([0.0, 1, 2, 3, 3, 3, 3, 4, 5, 6])  # moves, holds 4 frames (timeline 3..6), moves
+    gt_pad = torch.zeros(2, horizon, 1, dtype=torch.float64)
+    gt_pad[0, :8, 0] = hold[2:]
+    gt_pad[1, :, 0] = torch.arange(2.0, 2 + horizon)  # a ramp to the end of the horizon
+    history = torch.tensor([[[0.0], [1.0]], [[0.0], [1.0]]], dtype=torch.float64)  # (2, t_his, 1)
+    lens = oracle_lengths(history, gt_pad, torch.tensor([8, horizon]), horizon, ds)
+    assert lens.tolist() == [3 - t_his + 1, horizon]  # timeline frame 3 (window 3, 3, 3), and the last frame
+    np.testing.assert_array_equal(static_futures(gt_pad, torch.tensor([8, horizon]), horizon)[0, 8:, 0].numpy(),
+                                  [6.0] * 4)
+    err, corr = length_agreement(torch.tensor([1.0, 2.0, 6.0]), torch.tensor([2.0, 4.0, 3.0]))
+    p, o = np.array([1.0, 2.0, 6.0]), np.array([2.0, 4.0, 3.0])
+    assert err == pytest.approx(0.0) and corr == pytest.approx(np.corrcoef(p, o)[0, 1])
+    assert np.isnan(length_agreement(torch.tensor([1 / 3] * 3), torch.tensor([1.0, 2.0, 3.0]))[1])
+    assert np.isnan(length_agreement(torch.tensor([4.0]), torch.tensor([5.0]))[1])
+
+
 def test_every_history_is_conditioned_on_every_label(test_split: MotionDataset) -> None:
     p = Scripted(move=12)
     evaluate_seed(p, test_split, EV, DS, 0, torch.float64, classifier=None)
@@ -205,6 +291,10 @@ def test_mean_and_std_over_seeds(test_split: MotionDataset) -> None:
         assert out[m] == pytest.approx(np.mean(vals)) and out[f"{m}_std"] == pytest.approx(np.std(vals))
     assert groups["seed"].tolist() == [1] * 8 + [2] * 8 and groups["ade_seed"].tolist() == [1] * 4 + [2] * 4
     assert groups["div_w"][groups["seed"] == 2].mean() == pytest.approx(out["div_w_seed2"])
+    assert groups["oracle_len"].shape == groups["own_len"].shape == groups["history_action"].shape == (8,)
+    assert groups["oracle_len"][groups["ade_seed"] == 1].mean() == pytest.approx(out["oracle_len_seed1"])
+    assert np.isnan(out["len_corr"]) and out["len_err"] == pytest.approx(np.mean([out["len_err_seed1"],
+                                                                                  out["len_err_seed2"]]))
 
 
 def test_showcase_is_one_fixed_history_for_every_label(test_split: MotionDataset) -> None:

@@ -27,7 +27,7 @@ GOLDEN = Path(__file__).with_name("golden") / "reports"
 EVAL_SEEDS = (1, 2)
 BASE = {"acc": 50.0, "fid_tr": 10.0, "fid_te": 12.0, "div_w": 1.0, "div": 1.5, "ade_w": 2.0, "ade": 2.5,
         "acc_gtlen": 40.0, "acc_own": 70.0, "acc_other": 30.0, "diag_acc_posterior": 75.0,
-        "pred_len": 60.0, "gt_len": 66.0}
+        "pred_len": 60.0, "oracle_len": 64.0, "len_err": -4.0, "len_corr": 0.5}
 METRICS = [*BASE, *(f"step{s}_{m}" for s in range(1, 6) for m in ("acc", "fid_tr", "fid_te", "div_w", "div"))]
 # (dataset, method, backbone, ablation, training seeds), in the order that gives each its group index `gi`:
 # 0-4 the Table-2 methods on synthetic, 5-12 the Table 5/6 ablations (RNN, then Transformer), 13-14 GRAB-like,
@@ -49,7 +49,10 @@ OVERRIDES = "trainer=debug eval=quick tracking.experiment=fixture"
 
 
 def value(metric: str, gi: int, seed: int, ev: int) -> float:
-    """Fixture value: ``BASE + 0.5 * group index + training seed + 0.2 on evaluation seed 2``."""
+    """Fixture value: ``BASE + 0.5 * group index + training seed + 0.2 on evaluation seed 2``; Act2Mot's
+    ``len_corr`` is NaN (undefined: a constant predicted length), logged as such."""
+    if metric == "len_corr" and GROUPS[gi][1] == "act2mot":
+        return float("nan")
     base = BASE[metric.split("_", 1)[1] if metric.startswith("step") else metric]
     base = REF_BASE.get(GROUPS[gi][1], {}).get(metric, base)
     step = int(metric[4]) if metric.startswith("step") else 0
@@ -63,6 +66,8 @@ def _samples(rng: np.random.Generator, n_act: int = 2, n: int = 2, horizon: int 
             "show_lengths": rng.integers(3, horizon, (n_act, n)), "show_chain_labels": np.array([0, 1, 0]),
             "show_chain": 0.1 * rng.standard_normal((3, n, horizon, d)),
             "show_chain_lengths": rng.integers(3, 12, (3, n)),
+            "groups_history_action": np.array([0, 1, 0, 1]), "groups_own_len": np.array([5.0, 7.0, 9.0, 7.0]),
+            "groups_oracle_len": np.array([6, 8, 10, 8]), "groups_ade_seed": np.array([1, 1, 2, 2]),
             "actions": np.array(["walk", "wave"]), "t_his": np.asarray(4)}
 
 
@@ -460,11 +465,42 @@ def test_figures_come_from_the_logged_samples(store: tuple[str, pd.DataFrame], s
     assert "another history" not in caplog.text  # every fixture method shares the showcase history
     names = {p.name for p in paths}
     for stem in ("trajectories_synthetic", "samples_synthetic", "labels_synthetic", "sequence_synthetic",
-                 "distributions_synthetic_rnn", "distributions_synthetic_transformer"):
+                 "distributions_synthetic_rnn", "distributions_synthetic_transformer", "lengths_synthetic"):
         assert {f"{stem}.png", f"{stem}.pdf"} <= names
-    assert all(p.stat().st_size > 1000 for p in paths)
+    md = (tmp_path / "lengths_synthetic.md").read_text()  # every fixture artifact: own = oracle - 1 per history
+    assert "| Method | walk | wave | all |" in md and "| Ours (RNN) | -1.0 (1.00) | -1.0 (n/a) | -1.0 (1.00) |" in md
+    assert "| GT oracle |" in md  # the reference rows' samples too
+    assert all(p.stat().st_size > 1000 for p in paths if p.suffix != ".md")
     assert to_smpl(np.ones((3, 165))).shape == (3, 72) and to_smpl(np.ones((3, 165)))[:, 66:].sum() == 0
     assert to_smpl(np.ones((2, 60)))[:, :60].sum() == 120 and to_smpl(np.ones((2, 60)))[:, 60:].sum() == 0
+
+
+def test_action_lengths_by_hand() -> None:
+    """Per action and pooled: the signed mean error and the correlation of own-label with oracle lengths."""
+    from reports.figures import action_lengths
+
+    art = {"actions": np.array(["walk", "wave", "jump"]), "groups_history_action": np.array([0, 0, 0, 1, 1]),
+           "groups_own_len": np.array([4.0, 6.0, 11.0, 3.0, 3.0]), "groups_oracle_len": np.array([5, 7, 9, 2, 6])}
+    t = action_lengths(art).set_index("action")
+    assert t.loc["walk", "len_err"] == pytest.approx((-1 - 1 + 2) / 3)
+    assert t.loc["walk", "len_corr"] == pytest.approx(np.corrcoef([4, 6, 11], [5, 7, 9])[0, 1])
+    assert t.loc["wave", "len_err"] == pytest.approx((1 - 3) / 2) and np.isnan(t.loc["wave", "len_corr"])
+    assert t.loc["jump", "n"] == 0 and np.isnan(t.loc["jump", "len_err"])
+    assert t.loc["all", "n"] == 5 and t.loc["all", "len_err"] == pytest.approx(-0.4)
+    assert t.loc["all", "len_corr"] == pytest.approx(np.corrcoef(art["groups_own_len"], art["groups_oracle_len"])[0, 1])
+
+
+def test_an_undefined_metric_is_n_a_not_a_dash(store: tuple[str, pd.DataFrame], specs: dict) -> None:
+    """Act2Mot logged ``len_corr`` as NaN (and ``len_err``): its cell reads n/a, the caption says why; a group
+    without runs stays a dash."""
+    _, runs = store
+    t = build_table("diagnostics", specs, runs, ["synthetic"], "eval")
+    df = to_frame(t, specs)
+    cell = df[(df["Method"] == "Act2Mot") & (df["metric"] == "len_corr")]
+    assert cell["text"].tolist() == ["n/a"] and cell["mean"].isna().all()
+    assert df[(df["Method"] == "ACTOR") & (df["metric"] == "len_corr")]["text"].tolist() == ["—"]
+    assert df[(df["Method"] == "DLow") & (df["metric"] == "len_corr")]["text"].tolist() == ["2.10 ± 0.10"]
+    assert "n/a: undefined" in to_markdown(t, specs, "eval")
 
 
 def test_build_cli_writes_everything_or_nothing(store: tuple[str, pd.DataFrame], tmp_path: Path,

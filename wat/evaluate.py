@@ -15,8 +15,17 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
   conditioning label, reading ``[X; Ŷ]`` at the stop frame; ``fid_tr`` / ``fid_te`` (eq. 9): Fréchet
   distance of the pooled generated features to the GT train / test statistics ("paper" mode: the
   official non-centred second moment on both sides; "standard": centred covariances);
-* ``pred_len``: mean predicted future length; ``stopped``: share of samples that stop before ``T_max``;
-  ``gt_len``: mean length of the evaluated histories' ground-truth futures (what ``pred_len`` compares with).
+* ``pred_len``: mean predicted future length (all labels); ``stopped``: share of samples that stop before ``H``;
+* length as its own metric (the paper's variable length, contribution (iii)), against the **GT-oracle length**
+  of each history: eq. 8 on ``[X; Y_gt]``, its own GT future followed by static frames up to ``H``
+  (:func:`oracle_lengths`: what a perfect prediction gets under the same criterion, always eq. 8, also for a
+  method with its own stop strategy), not the recorded length, which the protocol need not give a perfect
+  prediction. ``oracle_len``: mean GT-oracle length of the evaluated histories; with ``ℓ_b`` the mean
+  predicted length of history ``b``'s samples drawn with its own GT label and ``o_b`` its oracle length
+  (:func:`length_agreement`): ``len_err = mean_b (ℓ_b − o_b)`` (frames, signed: negative stops early) and
+  ``len_corr`` the Pearson correlation of ``ℓ`` with ``o`` over the histories (NaN when either side is
+  constant, e.g. a method that never stops; the tables show a dash). Per action, from the ``groups`` arrays
+  ``history_action``, ``own_len``, ``oracle_len`` (``reports.figures.action_lengths``).
 * ``acc_gtlen``: ``acc`` with every sample read at its history's GT future length instead of its stop
   frame: the fixed-duration mode (ACTOR's native one). ``acc`` low but ``acc_gtlen`` high means "does not
   stop"; both low means "does not perform the label".
@@ -104,6 +113,11 @@ def _stops(full: torch.Tensor, action: torch.Tensor, data_cfg: Mapping[str, Any]
     """Stop frames on the full timeline: the method's strategy if it has one, else eq. 8."""
     if stop_fn is not None:
         return stop_fn(full, action, gen)
+    return _variance_stop(full, data_cfg)
+
+
+def _variance_stop(full: torch.Tensor, data_cfg: Mapping[str, Any]) -> torch.Tensor:
+    """Eq. 8's stop frames ``(N,)`` of ``full`` ``(N, T, D)`` with the dataset's window, δ and ``min_len``."""
     stop = data_cfg["stop"]
     return stop_frames(full, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"]))
 
@@ -130,6 +144,68 @@ def gt_futures(hist: list[tuple[int, np.ndarray]], t_his: int, dtype: torch.dtyp
             torch.from_numpy(lens).to(device=device, dtype=torch.int64))
 
 
+def static_futures(gt_pad: torch.Tensor, gt_len: torch.Tensor, horizon: int) -> torch.Tensor:
+    """The GT futures followed by their last frame repeated: a perfect prediction once it has come to rest.
+
+    Args:
+        gt_pad: ``(B, T_max, D)`` zero-padded GT futures (:func:`gt_futures`); ``gt_len``: ``(B,)`` their
+            lengths ``T`` (``T <= H``).
+        horizon: ``H``.
+
+    Returns:
+        ``(B, H, D)``: ``Y[b, t] = gt_pad[b, min(t, T_b − 1)]``, on ``gt_pad``'s device and dtype.
+    """
+    t = torch.arange(horizon, device=gt_pad.device)  # (H,)
+    last = (gt_len - 1).clamp(max=gt_pad.shape[1] - 1)  # (B,)
+    src = torch.minimum(t[None, :], last[:, None])  # (B, H): frame t, or the last real one after the end
+    return torch.gather(gt_pad, 1, src[:, :, None].expand(-1, -1, gt_pad.shape[2]))  # (B, H, D)
+
+
+def oracle_lengths(history: torch.Tensor, gt_pad: torch.Tensor, gt_len: torch.Tensor, horizon: int,
+                   data_cfg: Mapping[str, Any]) -> torch.Tensor:
+    """The GT-oracle length of each history: eq. 8's predicted length of its own GT future then static frames.
+
+    The timeline is the evaluation's ``[X; Y]`` of ``t_his + H`` frames with ``Y`` = :func:`static_futures`,
+    stopped by :func:`wat.metrics.stop_frames` with the dataset's window, δ and ``min_len`` (always eq. 8,
+    whatever a method's own stop strategy: it is the length the criterion gives the ground truth). It is the
+    target of a predicted length; the recorded length ``T`` is not (eq. 8 may stop a GT inside its motion, or
+    never when fewer than ``Q`` static frames fit, ``wat.oracle``).
+
+    Args:
+        history: ``(B, t_his, D)``.
+        gt_pad, gt_len: as :func:`static_futures` (same device and dtype as ``history``).
+        horizon: ``H``.
+        data_cfg: the dataset config (``stop.window``, ``stop.threshold``, ``min_len``).
+
+    Returns:
+        ``(B,)`` int64 oracle future lengths ``j* − t_his + 1``.
+    """
+    full = torch.cat([history, static_futures(gt_pad, gt_len, horizon)], dim=1)  # (B, t_his+H, D)
+    return stop_lengths(_variance_stop(full, data_cfg), history.shape[1])
+
+
+def length_agreement(pred: torch.Tensor, oracle: torch.Tensor) -> tuple[float, float]:
+    """Signed mean error and Pearson correlation of predicted with GT-oracle lengths.
+
+    ``len_err = mean_b (pred_b − oracle_b)``;
+    ``len_corr = Σ (p_b − p̄)(o_b − ō) / sqrt(Σ (p_b − p̄)² Σ (o_b − ō)²)``, NaN when either side is
+    constant (also for a single history): no correlation is defined, e.g. for a method that never stops.
+
+    Args:
+        pred: ``(B,)`` per history, the mean predicted length of its samples drawn with its own GT label.
+        oracle: ``(B,)`` its GT-oracle length (:func:`oracle_lengths`).
+
+    Returns:
+        ``(len_err, len_corr)`` in frames and in ``[−1, 1]`` (or NaN), as Python floats (float64 sums).
+    """
+    p, o = pred.double(), oracle.double()
+    err = float((p - o).mean())
+    if p.numel() < 2 or bool(p.max() == p.min()) or bool(o.max() == o.min()):  # exact: no rounding of a mean
+        return err, float("nan")
+    dp, do = p - p.mean(), o - o.mean()
+    return err, float((dp * do).sum() / torch.sqrt((dp * dp).sum() * (do * do).sum()))
+
+
 def posterior_batch(history: torch.Tensor, action: torch.Tensor, gt_pad: torch.Tensor, gt_len: torch.Tensor,
                     horizon: int, data_cfg: Mapping[str, Any]) -> MotionBatch:
     """The GT futures of test histories shaped as the training sampler shapes a true continuation.
@@ -146,9 +222,7 @@ def posterior_batch(history: torch.Tensor, action: torch.Tensor, gt_pad: torch.T
         1 on the ``T + P`` supervised frames; ``end_index = T - 1``; ``t0 = 0``.
     """
     t = torch.arange(horizon, device=history.device)  # (H,)
-    last = (gt_len - 1).clamp(max=gt_pad.shape[1] - 1)  # (B,)
-    src = torch.minimum(t[None, :], last[:, None])  # (B, H): frame t, or the last real one after the end
-    future = torch.gather(gt_pad, 1, src[:, :, None].expand(-1, -1, gt_pad.shape[2]))  # (B, H, D)
+    future = static_futures(gt_pad, gt_len, horizon)  # (B, H, D)
     pad = int(data_cfg["sampler"]["padding"])
     mask = (t[None, :] < (gt_len + pad)[:, None]).to(history.dtype)  # (B, H)
     return MotionBatch(history=history, future=future, mask=mask, end_index=gt_len - 1,
@@ -166,8 +240,10 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
 
     Returns:
         ``(metrics, groups)``: the seed's metric values, and per (history, label) group ``g`` of
-        ``G = histories x labels`` groups: ``label`` (G,), ``div`` (G,), ``div_w`` (G,), ``lengths``
-        (G, K) predicted future lengths; ``ade`` / ``ade_w`` (B,) per history (GT label only).
+        ``G = histories x labels`` groups (row ``g = b * A + label``): ``label`` (G,), ``div`` (G,),
+        ``div_w`` (G,), ``lengths`` (G, K) predicted future lengths; per history ``b`` (GT label only):
+        ``ade`` / ``ade_w`` (B,), ``history_action`` (B,) its GT label, ``own_len`` (B,) the mean predicted
+        length of its own-label samples and ``oracle_len`` (B,) its GT-oracle length (:func:`oracle_lengths`).
     """
     dev = _device(model)
     rng = np.random.default_rng(seed)
@@ -176,8 +252,8 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     t_his, n_act, k = test_set.t_his, len(test_set.actions), int(eval_cfg["k"])
     horizon, div_frames = horizon_of(data_cfg), int(data_cfg["max_len"]) - t_his
     hist = draw_histories(test_set, int(eval_cfg["histories_per_action"]), rng)
-    per_group: dict[str, list[torch.Tensor]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped",
-                                                                "gt_len")}
+    per_group: dict[str, list[torch.Tensor]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
+    per_history: dict[str, list[torch.Tensor]] = {"own_len": [], "oracle_len": []}  # (b,) per chunk, GT label
     group_lens: list[torch.Tensor] = []
     feats: list[torch.Tensor] = []
     hits: list[torch.Tensor] = []
@@ -226,12 +302,16 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         group_lens.append(lens)
         per_group["pred_len"].append(lens.float().mean(1))
         per_group["stopped"].append((lens < horizon).float().mean(1))
-        per_group["gt_len"].append(gt_len.float().repeat_interleave(n_act))  # per group: its history's GT length
+        per_history["own_len"].append(lens[gt_rows].double().mean(1))  # (b,) mean own-label predicted length
+        per_history["oracle_len"].append(oracle_lengths(x, gt_pad, gt_len, horizon, data_cfg))  # (b,) eq. 8 on [x; y_gt]
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
         per_group["ade"].append(ade(y_gt, gt_pad, gt_len))
         per_group["ade_w"].append(ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len))
     values = {m: torch.cat(v).double().cpu().numpy() for m, v in per_group.items()}  # one transfer per metric
     out = {m: float(np.mean(v)) for m, v in values.items()}
+    own_len, oracle_len = (torch.cat(per_history[m]) for m in ("own_len", "oracle_len"))  # (B,) each, on the device
+    out["oracle_len"] = float(oracle_len.double().mean())
+    out["len_err"], out["len_corr"] = length_agreement(own_len, oracle_len)
     if classifier is not None:
         out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
         out["acc_gtlen"] = 100.0 * float(torch.cat(hits_gtlen).float().mean())
@@ -242,7 +322,9 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         if v:
             out[m] = float(torch.cat(v).double().mean().cpu()) * (100.0 if m.startswith("diag_acc") else 1.0)
     groups = {"label": np.tile(np.arange(n_act), len(hist)), "lengths": torch.cat(group_lens).cpu().numpy(),
-              **{m: values[m] for m in ("div", "div_w", "ade", "ade_w")}}
+              **{m: values[m] for m in ("div", "div_w", "ade", "ade_w")},
+              "history_action": np.array([ai for ai, _ in hist]), "own_len": own_len.cpu().numpy(),
+              "oracle_len": oracle_len.cpu().numpy()}
     return out, groups
 
 
@@ -348,7 +430,9 @@ def evaluate(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[str, A
 
     Returns:
         ``(metrics, groups)``: ``groups`` holds :func:`evaluate_seed`'s per-group arrays of every
-        seed concatenated, with ``seed`` (G,) and ``ade_seed`` (B,) saying which seed each row is from.
+        seed concatenated, with ``seed`` (G,) and ``ade_seed`` (B,) saying which seed each row is from
+        (``ade_seed`` for every per-history array: ``ade``, ``ade_w``, ``history_action``, ``own_len``,
+        ``oracle_len``). A metric undefined on one seed (``len_corr`` NaN) is NaN in the mean.
     """
     per_seed, groups = {}, []
     for s in eval_cfg["seeds"]:
