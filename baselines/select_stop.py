@@ -6,12 +6,16 @@ results"; the candidates are in ``docs/baselines.md`` ("Stopping Action2Motion")
 ``python -m baselines.select_stop CHECKPOINT [--histories N] [--k K]`` loads a trained ``act2mot`` run's
 ``last.pt`` (its resolved config is stored inside), draws ``N`` training histories per action, samples
 ``K`` futures with the GT label, stops them with every motion-based strategy of
-:mod:`baselines.act2mot`, and scores each by the mean absolute error between the predicted and the GT
-future length of each history (the selection criterion: a stop strategy's job is the length) and, for
-information, by ADE_w. ADE_w is not the criterion: it divides the DTW cost by the path length, so a
-sample that never stops and holds a pose near the GT end pose dilutes its error with cheap cells and
-scores well (observed: the variance rule, which never fires on Action2Motion's jitter, has the lowest
-ADE_w). It prints one JSON line per strategy and the selection. Only the training split is read.
+:mod:`baselines.act2mot`, and scores each by the mean absolute error between each history's mean
+predicted length and its GT-oracle length (the selection criterion: a stop strategy's job is the length).
+The target is the length eq. 8 gives the history's own GT future followed by static frames
+(:func:`wat.evaluate.oracle_lengths`, what the evaluation's ``len_err`` / ``len_corr`` compare with), not
+the recorded length. For information: the signed error and the correlation
+(:func:`wat.evaluate.length_agreement`) and ADE_w. ADE_w is not the criterion: it divides the DTW cost by
+the path length, so a sample that never stops and holds a pose near the GT end pose dilutes its error
+with cheap cells and scores well (observed: the variance rule, which never fires on Action2Motion's
+jitter, has the lowest ADE_w). It prints one JSON line per strategy and the selection. Only the training
+split is read.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from omegaconf import OmegaConf
 from baselines.act2mot import STOP_STRATEGIES, build_stop_strategy
 from wat.config import register_resolvers
 from wat.data.loading import horizon_of, load_split
-from wat.evaluate import draw_histories, gt_futures
+from wat.evaluate import draw_histories, gt_futures, length_agreement, oracle_lengths
 from wat.metrics import ade_dtw, stop_lengths
 from wat.rng import torch_global_seed
 from wat.train import load_checkpoint
@@ -40,7 +44,9 @@ CANDIDATES = tuple(s for s in STOP_STRATEGIES if s != "learned_head")
 @torch.no_grad()
 def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, data_cfg: dict, histories: int, k: int,
                      seed: int) -> dict[str, dict[str, float]]:
-    """ADE_w and length error of each candidate strategy on training histories (GT label only)."""
+    """Length errors against the GT-oracle length, and ADE_w, of each candidate strategy on training histories
+    (GT label only): ``length_error`` mean |ℓ_b − o_b| (the criterion), ``len_err`` / ``len_corr`` as the
+    evaluation's, ``pred_len`` and ``oracle_len`` the means."""
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     t_his = train.t_his
@@ -51,14 +57,17 @@ def score_strategies(model: torch.nn.Module, train: object, stop_cfg: dict, data
     y = model.sample(x, labels, k, horizon, gen)  # (B, K, H, D)
     full = torch.cat([x[:, None].expand(-1, k, -1, -1), y], 2).flatten(0, 1)
     gt_pad, gt_len = gt_futures(hist, t_his, y.dtype)
+    oracle = oracle_lengths(x.to(y.dtype), gt_pad, gt_len, horizon, data_cfg)  # (B,) eq. 8 on [x; GT then static]
     out = {}
     for name in CANDIDATES:
         fn = build_stop_strategy(**{**stop_cfg, "strategy": name}, dataset=train)
         lens = stop_lengths(fn(full, labels.repeat_interleave(k), torch.Generator().manual_seed(seed + 1)), t_his)
         lens = lens.view(len(hist), k)
+        own = lens.double().mean(1)  # (B,) mean predicted length per history
+        err, corr = length_agreement(own, oracle)
         out[name] = {"ade_w": float(ade_dtw(y, lens, gt_pad, gt_len).mean()),
-                     "length_error": float((lens.float().mean(1) - gt_len.float()).abs().mean()),
-                     "pred_len": float(lens.float().mean()), "gt_len": float(gt_len.float().mean())}
+                     "length_error": float((own - oracle.double()).abs().mean()), "len_err": err, "len_corr": corr,
+                     "pred_len": float(lens.float().mean()), "oracle_len": float(oracle.double().mean())}
     return out
 
 

@@ -2,7 +2,8 @@
 
 Reads the per-epoch history every run logs (MLflow metric history, step = epoch index): the
 validation loss (``trainer.val_every``) and the validation protocol of the learning curves
-(``eval.curve.every``: ``curve_acc``, ``curve_fid_tr``, ``curve_div_w``, ``curve_pred_len``, ...).
+(``eval.curve.every``: ``curve_acc``, ``curve_fid_tr``, ``curve_div_w``, ``curve_pred_len``,
+``curve_len_err``, ...).
 The runs come from ``python -m reports.reproduce --scale curves`` (the rows of Table 2 trained long,
 with the validation split held out), or any experiment whose runs logged those metrics.
 
@@ -122,7 +123,7 @@ def load_curves(uri: str, experiment: str, metrics: Sequence[str]) -> pd.DataFra
         raise CurveError(f"{uri}: experiment {experiment!r} has no finished training run")
     client = mlflow_client(uri)
     rows = []
-    logged = [m for m in metrics if m != "curve_len_gap"] + ["curve_gt_len"] * ("curve_len_gap" in metrics)
+    logged = [m for m in metrics if m != "curve_len_gap"] + ["curve_len_err"] * ("curve_len_gap" in metrics)
     for _, r in runs.iterrows():
         trained = r.get("params.trainer.epochs")
         epochs = int(float(trained)) if pd.notna(trained) else None
@@ -142,20 +143,14 @@ def load_curves(uri: str, experiment: str, metrics: Sequence[str]) -> pd.DataFra
 
 
 def length_gap(df: pd.DataFrame) -> pd.DataFrame:
-    """``curve_len_gap = |curve_pred_len - curve_gt_len|`` per (run, epoch) where both were logged.
+    """``curve_len_gap = |curve_len_err|`` per (run, epoch) where it was logged.
 
-    How far the predicted future length is from the GT one (frames): what the stop criterion gets
-    right, which neither of the two lengths says alone. Rows in the long format of :func:`load_curves`.
+    How far the mean own-label predicted length is from the GT-oracle length (``wat.evaluate``: eq. 8 on
+    the history's GT future followed by static frames), in frames: what the stop criterion gets right,
+    which the predicted length alone does not say. Rows in the long format of :func:`load_curves`.
     """
-    both = df[df["metric"].isin(["curve_pred_len", "curve_gt_len"])]
-    if both.empty:
-        return both
-    keys = [*GROUP, "seed", "run_id", "epoch"]
-    wide = both.pivot_table(index=keys, columns="metric", values="value").dropna().reset_index()
-    if not {"curve_pred_len", "curve_gt_len"} <= set(wide.columns):
-        return both.iloc[:0]
-    wide["value"] = (wide["curve_pred_len"] - wide["curve_gt_len"]).abs()
-    return wide[keys + ["value"]].assign(metric="curve_len_gap")
+    err = df[df["metric"] == "curve_len_err"]
+    return err.assign(value=err["value"].abs(), metric="curve_len_gap")
 
 
 def group_name(key: Mapping[str, str], methods: Mapping[str, Any]) -> str:

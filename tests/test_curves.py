@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import FAST, compose_cfg, resolved
 
-from reports.curves import load_spec, main, plateau_epoch, running_mean
+from reports.curves import length_gap, load_spec, main, plateau_epoch, running_mean
 from wat.errors import DataError
 
 
@@ -49,6 +49,28 @@ def test_shipped_rules_name_logged_metrics() -> None:
         assert rule["better"] in ("higher", "lower") and float(rule["tol"]) >= 0
 
 
+def test_length_gap_is_the_absolute_error_against_the_gt_oracle() -> None:
+    import pandas as pd
+
+    df = pd.DataFrame({"method": "wat", "backbone": "rnn", "ablation": "both", "dataset": "synthetic", "seed": "0",
+                       "run_id": "r", "epoch": [1, 2, 1],
+                       "metric": ["curve_len_err", "curve_len_err", "curve_pred_len"],
+                       "value": [-3.5, 1.25, 40.0]})
+    gap = length_gap(df)
+    assert gap["metric"].tolist() == ["curve_len_gap"] * 2 and gap["value"].tolist() == [3.5, 1.25]
+    assert gap["epoch"].tolist() == [1, 2] and length_gap(df[df["metric"] == "curve_pred_len"]).empty
+
+
+def test_the_probe_logs_what_the_curves_read() -> None:
+    """``curve_len_gap`` is derived from ``curve_len_err``: the probe (``wat.run.CURVE_METRICS``) must log it,
+    and every other panel is a logged curve metric (or the trainer's validation loss)."""
+    from wat.run import CURVE_METRICS
+
+    logged = {f"curve_{m}" for m in CURVE_METRICS}
+    assert "curve_len_err" in logged and "curve_oracle_len" in logged and "curve_gt_len" not in logged
+    assert set(load_spec()["metrics"]) - {"curve_len_gap", "val_loss"} <= logged
+
+
 def _curve_cfg(tmp_path: Path, every: int, out: str) -> object:
     return compose_cfg([f"paths.output_dir={tmp_path / out}", f"paths.data_dir={tmp_path / 'data'}", *FAST,
                         f"tracking.uri=sqlite:///{tmp_path / 'mlflow.db'}", f"tracking.experiment=curves-{out}",
@@ -81,6 +103,7 @@ def test_probe_leaves_the_training_trajectory_unchanged(curve_runs: tuple) -> No
     for h in ha:
         if "curve_acc" in h:
             assert 0.0 <= h["curve_acc"] <= 100.0 and h["curve_pred_len"] > 0 and math.isfinite(h["curve_fid_tr"])
+            assert h["curve_oracle_len"] > 0 and math.isfinite(h["curve_len_err"])
     # the test metrics come from the same model either way
     assert a.metrics["acc"] == b.metrics["acc"]
 

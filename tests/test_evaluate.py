@@ -9,9 +9,9 @@ import pytest
 import torch
 from conftest import official_dataset_files, ramp, write_official
 
+from baselines.reference import GTOracle
 from wat.data.candidates import build_candidates
 from wat.data.dataset import MotionDataset
-from baselines.reference import GTOracle
 from wat.evaluate import (
     draw_histories,
     evaluate,

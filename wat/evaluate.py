@@ -303,7 +303,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["pred_len"].append(lens.float().mean(1))
         per_group["stopped"].append((lens < horizon).float().mean(1))
         per_history["own_len"].append(lens[gt_rows].double().mean(1))  # (b,) mean own-label predicted length
-        per_history["oracle_len"].append(oracle_lengths(x, gt_pad, gt_len, horizon, data_cfg))  # (b,) eq. 8 on [x; y_gt]
+        per_history["oracle_len"].append(oracle_lengths(x, gt_pad, gt_len, horizon, data_cfg))  # (b,) eq. 8, GT
         y_gt = y[gt_rows]  # (b, K, H, D) samples drawn with the GT label
         per_group["ade"].append(ade(y_gt, gt_pad, gt_len))
         per_group["ade_w"].append(ade_dtw(y_gt, lens[gt_rows], gt_pad, gt_len))
