@@ -24,8 +24,8 @@ Each sample is stopped by the variance criterion on ``[X; Ŷ]`` (window/threshol
   predicted length of history ``b``'s samples drawn with its own GT label and ``o_b`` its oracle length
   (:func:`length_agreement`): ``len_err = mean_b (ℓ_b − o_b)`` (frames, signed: negative stops early) and
   ``len_corr`` the Pearson correlation of ``ℓ`` with ``o`` over the histories (NaN when either side is
-  constant, e.g. a method that never stops; the tables show a dash). Per action, from the ``groups`` arrays
-  ``history_action``, ``own_len``, ``oracle_len`` (``reports.figures.action_lengths``).
+  constant, e.g. a method that never stops; the diagnostics table shows n/a). Per action, from the
+  ``groups`` arrays ``history_action``, ``own_len``, ``oracle_len`` (``reports.figures.action_lengths``).
 * ``acc_gtlen``: ``acc`` with every sample read at its history's GT future length instead of its stop
   frame: the fixed-duration mode (ACTOR's native one). ``acc`` low but ``acc_gtlen`` high means "does not
   stop"; both low means "does not perform the label".
