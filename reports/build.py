@@ -27,7 +27,7 @@ import pandas as pd
 from reports.aggregate import OVER
 from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
-from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds
+from reports.runs import check_identity, load_runs, one_per_seed, only_seeds, parse_seeds
 from reports.tables import SpecError, Table, build_table, load_specs
 
 log = logging.getLogger("reports")
@@ -144,6 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--include-sweeps", action="store_true", help="also use sweep trials (tag 'study')")
     p.add_argument("--seeds", default=None, help="comma-separated training seeds to use (default: all)")
+    p.add_argument("--allow-mixed", action="store_true", help="build a dataset's tables from runs of different data "
+                   "files or evaluators (tags data_sha256, evaluator_sha256): only warn")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     uri, experiment = default_tracking()
@@ -156,6 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                 parse_seeds(args.seeds)))
         for line in dropped:
             log.warning("%s", line)
+        check_identity(runs, args.allow_mixed)  # one dataset's tables: one data version, one evaluator
         datasets = args.datasets.split(",") if args.datasets else None
         if runs.empty and not datasets:
             raise LookupError(f"{uri}: experiment {experiment!r} has no finished runs; run python -m wat.run "

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from reports.runs import load_runs, one_per_seed, only_seeds, parse_seeds, select_runs
+from reports.runs import check_identity, load_runs, one_per_seed, only_seeds, parse_seeds, select_runs
 
 log = logging.getLogger("reports")
 
@@ -147,6 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     uri = args.tracking_uri or default_tracking()[0]
     try:
         runs, _ = one_per_seed(only_seeds(load_runs(uri, args.experiment), parse_seeds(args.seeds)))
+        check_identity(runs, allow_mixed=False)
     except (LookupError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

@@ -30,7 +30,7 @@ import yaml
 from reports.aggregate import OVER
 from reports.build import build_all, write_outputs
 from reports.missing import missing_commands
-from reports.runs import load_runs, one_per_seed
+from reports.runs import check_identity, load_runs, one_per_seed
 from reports.tables import SpecError, load_specs, table_groups
 
 log = logging.getLogger("reports")
@@ -215,6 +215,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     runs, dropped = one_per_seed(load_runs(uri, experiment))
     for line in dropped:
         log.warning("%s", line)
+    try:
+        check_identity(runs, allow_mixed=False)  # e.g. runs of an older data version left in the experiment
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 1
     over = args.over or scale_over(plan, args.scale)
     tables = build_all(specs, runs, sc["datasets"], over, 0, scale_tables(plan, args.scale))
     from reports.figures import draw_all

@@ -95,7 +95,8 @@ def test_nothing_changed_the_run_is_reused_and_copied_with_its_tags(base: tuple[
     root = _copy(base, tmp_path)
     _no_training(monkeypatch)
     again = execute(_cfg(root, []))
-    assert again.metrics == base[1].metrics and again.run_id == base[1].run_id
+    np.testing.assert_equal(again.metrics, base[1].metrics)  # len_corr may be NaN (a constant length)
+    assert again.run_id == base[1].run_id
     other = execute(_cfg(root, ["tracking.experiment=B"]))  # copied into another experiment, not retrained
     tags = _client(root).get_run(other.run_id).data.tags
     assert tags["copied_from_run_id"] == base[1].run_id
@@ -242,3 +243,33 @@ def test_an_auto_stop_threshold_is_hashed_and_logged_as_its_number(base: tuple[P
     delta = resolved["dataset"]["stop"]["threshold"]
     assert isinstance(delta, float) and delta == resolve_stop_threshold(resolved["dataset"], str(base[0] / "data"))
     assert prepare(_cfg(base[0], [f"dataset.stop.threshold={delta}"]))[2] == chash
+
+
+def test_reports_cli_refuses_a_mixed_store_and_writes_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """``reports.build`` / ``reports.claims`` on a store whose synthetic runs carry two data versions: exit 1, one
+    line naming the dataset and both hashes, no output folder; ``--allow-mixed`` builds."""
+    from mlflow.tracking import MlflowClient
+
+    from reports.build import main as build_main
+    from reports.claims import main as claims_main
+
+    uri = "sqlite:///" + str(tmp_path / "mlflow.db")
+    client = MlflowClient(uri)
+    exp = client.create_experiment("mixed", artifact_location=(tmp_path / "art").as_uri())
+    for seed, data in ((0, "a" * 64), (1, "b" * 64)):
+        rid = client.create_run(exp, tags={"dataset": "synthetic", "method": "wat", "backbone": "rnn",
+                                           "ablation": "both", "seed": str(seed), "data_sha256": data,
+                                           "evaluator_sha256": "e" * 64}).info.run_id
+        for m in ("acc", "fid_tr", "fid_te", "div", "div_w"):
+            client.log_metric(rid, m, 1.0 + seed)
+        client.set_terminated(rid)
+    out = tmp_path / "out"
+    assert build_main(["--tracking-uri", uri, "--experiment", "mixed", "--out", str(out), "--no-figures"]) == 1
+    (err,) = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]  # one line
+    assert "synthetic" in err and "aaaaaaaaaaaa" in err and "bbbbbbbbbbbb" in err
+    assert not out.exists()
+    assert claims_main(["--tracking-uri", uri, "--experiment", "mixed", "--out", str(out)]) == 1
+    assert not out.exists()
+    assert build_main(["--tracking-uri", uri, "--experiment", "mixed", "--out", str(out), "--no-figures",
+                       "--tables", "table2", "--allow-mixed"]) == 0
+    assert (out / "table2.md").exists()

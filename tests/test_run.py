@@ -58,7 +58,7 @@ def test_run_tracks_and_skips_finished(tmp_path: Path) -> None:
         assert z["show_samples"].shape == (6, 2, 120 - 10 + 20, 72) and z["show_chain"].shape[0] == 2
         assert list(z["actions"]) == ["walk", "wave", "drink", "squat", "stand_up", "kick"]
     # same command again: not retrained, same metrics, no new run
-    assert run(_cfg(tmp_path, [])) == m
+    np.testing.assert_equal(run(_cfg(tmp_path, [])), m)  # len_corr may be NaN (a constant length)
     assert len(_runs(tmp_path)) == 1
 
 
@@ -256,7 +256,9 @@ def test_a_finished_config_appears_in_another_experiment_without_retraining(tmp_
     _no_training(monkeypatch)
     rec_a = execute(_cfg(tmp_path, ["tracking.experiment=A"]))
     rec_b = execute(_cfg(tmp_path, ["tracking.experiment=B"]))
-    assert rec_a.metrics == rec_b.metrics == m and rec_a.run_id != rec_b.run_id
+    np.testing.assert_equal(rec_a.metrics, m)
+    np.testing.assert_equal(rec_b.metrics, m)
+    assert rec_a.run_id != rec_b.run_id
     client = _client(tmp_path)
     a, b = client.get_run(rec_a.run_id), client.get_run(rec_b.run_id)
     assert a.data.tags["recorded_from"] == str(rec_a.run_dir) and b.data.tags["copied_from_run_id"] == a.info.run_id
@@ -356,9 +358,10 @@ def test_a_run_ends_with_the_results_table_and_no_library_noise(tmp_path: Path) 
     assert p.returncode == 0, p.stderr[-3000:]
     out, err = p.stdout, p.stderr
     table = out[out.index("Results on the test split"):]
-    for label in ("Acc (%)", "FID_tr", "FID_te", "Div", "Div_w", "ADE", "ADE_w", "length"):
+    for label in ("Acc (%)", "  own", "  other", "FID_tr", "FID_te", "Div", "Div_w", "ADE", "ADE_w", "length"):
         assert re.search(rf"^  {re.escape(label)}\s+\S+", table, re.M), label
-    assert re.search(r"predicted \d+\.\d ± \d+\.\d frames, ground truth \d+\.\d", table)
+    assert re.search(r"predicted \d+\.\d ± \d+\.\d frames\n +vs GT oracle \d+\.\d: error [+-]\d+\.\d ± \d+\.\d "
+                     r"frames, correlation (-?\d\.\d\d ± \d\.\d\d|n/a \(a constant side\))", table)
     (run_id,) = _runs(tmp_path)["run_id"]
     assert f"MLflow run:    {run_id}" in table and f"mlflow ui --backend-store-uri sqlite:///{tmp_path}" in table
     assert "python -m reports.build --tracking-uri" in table and "Run directory:" in table
@@ -397,7 +400,7 @@ def test_bf16_trains_float32_weights_with_bfloat16_products_and_scores_in_float3
 
     fp32 = run(_cfg(tmp_path, ["tracking=none"]))
     bf16 = run(_cfg(tmp_path, ["tracking=none", "trainer.precision=bf16"]))
-    assert all(math.isfinite(v) for v in bf16.values())
+    assert all(math.isfinite(v) or k.startswith("len_corr") for k, v in bf16.items())  # NaN: a constant length
     assert bf16["train_loss"] != fp32["train_loss"]
     runs = sorted((tmp_path / "out" / "runs").rglob("last.pt"))
     assert len(runs) == 2

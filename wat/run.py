@@ -459,14 +459,16 @@ def _store(resolved: Mapping[str, Any]) -> tuple[str | None, str | None]:
     return (tr["uri"], tr["experiment"]) if tr["enabled"] else (None, None)
 
 
-SUMMARY = (("acc", "Acc (%)"), ("fid_tr", "FID_tr"), ("fid_te", "FID_te"), ("div", "Div"), ("div_w", "Div_w"),
-           ("ade", "ADE"), ("ade_w", "ADE_w"))
-"""The metrics of the end-of-run table, in the paper's order (key, label)."""
+SUMMARY = (("acc", "Acc (%)"), ("acc_own", "  own"), ("acc_other", "  other"), ("fid_tr", "FID_tr"),
+           ("fid_te", "FID_te"), ("div", "Div"), ("div_w", "Div_w"), ("ade", "ADE"), ("ade_w", "ADE_w"))
+"""The metrics of the end-of-run table, in the paper's order (key, label), with Acc split by label group:
+the history's own label and the others (a reference row's Acc in the tables is its own-label Acc)."""
 
 
 def summary(record: RunRecord, n_seeds: int) -> str:
     """The end of a run as a person reads it: the main metrics (mean ± std over the evaluation seeds), the
-    predicted vs ground-truth future length, and where everything is (run directory, MLflow run and the
+    predicted future length and how it agrees with the GT-oracle length (``len_err``, ``len_corr``:
+    :mod:`wat.evaluate`), and where everything is (run directory, MLflow run and the
     command that shows it, the command that makes the figures). The full metrics are in ``metrics.json``
     and MLflow.
     """
@@ -477,9 +479,13 @@ def summary(record: RunRecord, n_seeds: int) -> str:
         lines += [f"Results on the test split (mean ± std over {n_seeds} evaluation seed{'s' * (n_seeds > 1)}):"]
         lines += [f"  {label:<9} {value}" for label, value in rows]
         if "pred_len" in m:
-            gt = f", ground truth {m['gt_len']:.1f}" if "gt_len" in m else ""
             spread = m.get("pred_len_std", 0.0)
-            lines.append(f"  {'length':<9} predicted {m['pred_len']:.1f} ± {spread:.1f} frames{gt}")
+            lines.append(f"  {'length':<9} predicted {m['pred_len']:.1f} ± {spread:.1f} frames")
+        if "len_err" in m:  # own-label length against eq. 8 on the GT future then static frames
+            corr = m["len_corr"]
+            r = "n/a (a constant side)" if corr != corr else f"{corr:.2f} ± {m.get('len_corr_std', 0.0):.2f}"
+            lines.append(f"  {'':<9} vs GT oracle {m['oracle_len']:.1f}: error {m['len_err']:+.1f} ± "
+                         f"{m.get('len_err_std', 0.0):.1f} frames, correlation {r}")
     elif "val_acc" in m:
         lines.append(f"Validation split only (eval.test=false): Acc {m['val_acc']:.3f}, "
                      f"FID_te {m.get('val_fid_te', 0.0):.3f}")
@@ -498,7 +504,8 @@ def method_stop(cfg: DictConfig, data: RunData) -> Any:
     return None if cfg.method.get("stop") is None else instantiate(cfg.method.stop)(dataset=data.train)
 
 
-CURVE_METRICS = ("acc", "acc_gtlen", "fid_tr", "fid_te", "div", "div_w", "pred_len", "stopped", "gt_len")
+CURVE_METRICS = ("acc", "acc_gtlen", "fid_tr", "fid_te", "div", "div_w", "pred_len", "stopped", "oracle_len",
+                 "len_err", "len_corr")
 
 
 def curve_probe(data: RunData, eval_cfg: Mapping[str, Any], data_cfg: Mapping[str, Any], dtype: torch.dtype,
