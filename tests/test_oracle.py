@@ -116,3 +116,38 @@ def test_default_classifier_reads_the_stopped_ground_truth_as_at_its_end(tmp_pat
     assert c["at_end"]["fid_te"] == pytest.approx(0.0, abs=1e-6)  # the test GT against its own statistics
     report = format_report(r)
     assert "| test | 48 | 100.0 % |" in report and "| at stop |" in report
+
+
+def test_oracle_on_real_format_data_with_the_official_classifier(tmp_path: Path) -> None:
+    """``dataset=grab`` on GRAB-format files the test writes (165-d, the official 4 actions), scored by the
+    authors' GRAB classifier from a clone of the official repository: the same report as on the embedded data.
+    One sequence per action holds still for 30 frames before its end: exactly those are flagged."""
+    from tests.conftest import official_clone, write_official
+    from wat.oracle import oracle
+
+    clone = official_clone()
+    if not clone.is_dir():
+        pytest.skip(f"no clone of the official WAT repository at {clone} (set WAT_OFFICIAL_DIR)")
+    rng = np.random.default_rng(0)
+
+    def seq(n: int, rest: int) -> np.ndarray:  # a smooth random walk at ~0.05 rad/frame, then `rest` still frames
+        steps = rng.normal(0.0, 0.05 / np.sqrt(165), (n - rest, 165)).cumsum(0) * 0.2
+        walk = np.cumsum(steps + 0.05 / np.sqrt(165), 0)
+        return np.concatenate([walk, np.repeat(walk[-1:], rest, 0)]).astype(np.float32)
+
+    actions = ["pass", "lift", "inspect", "drink"]
+    for split in ("train", "test"):
+        data = {a: [seq(120, 0), seq(150, 0), seq(140, 30)] for a in actions}
+        cand = {f"{a}_{i}": {b: np.array([0, 1]) for b in actions} for a in actions for i in range(3)}
+        write_official(tmp_path / f"grab_{split}.npz", data, cand)
+    data_cfg = resolved(["dataset=grab", f"paths.official_dir={clone}"])
+    data_cfg["file"] = str(tmp_path / "grab_{split}.npz")
+    r = oracle(data_cfg, str(tmp_path), str(tmp_path / "out"), centered=False, with_classifier=True)
+    for split in ("train", "test"):
+        s = r["stop"][split]
+        assert s["n"] == 12 and s["within"] == pytest.approx(8 / 12) and s["early"] == pytest.approx(4 / 12)
+        assert -32 <= s["min_error"] <= -28  # the rest of 30 frames, up to the window's frames
+    assert "test_jitter_free" not in r["stop"]  # real data: no noise-free twin
+    c = r["classifier"]
+    assert c["test_accuracy"] is None and set(c["at_end"]) == {"acc", "fid_tr", "fid_te"}
+    assert np.isfinite(c["at_stop"]["fid_tr"]) and 0.0 <= c["at_stop"]["acc"] <= 100.0
