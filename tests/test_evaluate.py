@@ -120,8 +120,8 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
         reads.append((motion.clone(), stop.clone()))
         return torch.zeros(len(stop), 1), stop % 2 == 0
 
-    monkeypatch.setattr(ev, "_classify_at_stop", fake_classify)
-    monkeypatch.setattr(ev, "_distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    monkeypatch.setattr(ev, "classify_at_stop", fake_classify)
+    monkeypatch.setattr(ev, "distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
     model = ScriptedCVAE(move=12)
     m, _ = evaluate_seed(model, test_split, EV, DS, 0, torch.float64, classifier=object())
     hist = ev.draw_histories(test_split, EV["histories_per_action"], np.random.default_rng(0))
@@ -163,8 +163,8 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
     def history_reader(classifier, motion, stop, label):  # noqa: ANN001, ANN202
         return torch.zeros(len(stop), 1), (motion[:, 0, 0] > 2.5).long() == label
 
-    monkeypatch.setattr(ev, "_classify_at_stop", history_reader)
-    monkeypatch.setattr(ev, "_distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    monkeypatch.setattr(ev, "classify_at_stop", history_reader)
+    monkeypatch.setattr(ev, "distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
     for diagnostics in (True, False):
         m, _ = evaluate_seed(Scripted(move=12), test_split, {**EV, "diagnostics": diagnostics}, DS, 0,
                              torch.float64, classifier=object())
@@ -177,7 +177,7 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
         drawn.append(hits)
         return torch.zeros(len(stop), 1), hits
 
-    monkeypatch.setattr(ev, "_classify_at_stop", random_hits)
+    monkeypatch.setattr(ev, "classify_at_stop", random_hits)
     ev3 = {**EV, "diagnostics": False, "batch_histories": 4}  # one chunk: 4 histories x 2 labels x K samples
     m, _ = evaluate_seed(Scripted(move=12), test_split, ev3, DS, 0, torch.float64, classifier=object())
     at_stop = drawn[0].view(4, 2, EV["k"])  # drawn[1] is the fixed-duration reading (acc_gtlen)

@@ -20,8 +20,8 @@ LAYERS = [
     {"wat.models"},
     {"wat.train"},
     {"wat.eval_classifier"},
-    {"wat.evaluate", "wat.oracle"},
-    {"wat.run"},
+    {"wat.evaluate"},
+    {"wat.run", "wat.oracle"},
 ]
 RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 

@@ -48,8 +48,8 @@ def test_oracle_stops_exactly_where_a_built_motion_ends(tmp_path: Path) -> None:
     # After the end the timeline is static: v_{T-2} = 0.32 * 0.1 = 0.032 >= δ, v_{T-1} = 0 -> j* = T - 1 exactly.
     seqs = {"a": [_moving(20, 0.1), _moving(33, 0.1)], "b": [_moving(15, 0.1)]}
     ds = _dataset(_file(tmp_path / "x.npz", seqs), ["a", "b"])
-    motion, end = oracle_timeline(ds, CFG)
-    assert motion.shape == (3, 50, 2) and end.tolist() == [19, 32, 14]
+    motion, end, label = oracle_timeline(ds, CFG)
+    assert motion.shape == (3, 50, 2) and end.tolist() == [19, 32, 14] and label.tolist() == [0, 0, 1]
     assert torch.equal(motion[0, 19:], motion[0, 19:20].expand(31, -1))  # the static frames after the end
     assert end_errors(motion, end, 5, 0.02, 10).tolist() == [0, 0, 0]
     r = stop_oracle(ds, CFG)

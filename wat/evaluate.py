@@ -280,11 +280,11 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["div"].append(diversity(y[:, :, :div_frames]))
         per_group["div_w"].append(diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])))
         if classifier is not None:
-            f, ok = _classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
+            f, ok = classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
             feats.append(f)
             hits.append(ok)
             at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
-            hits_gtlen.append(_classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
+            hits_gtlen.append(classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
             is_gt = torch.zeros(b * n_act, dtype=torch.bool, device=ok.device)  # (b*A,) drawn with the GT label
             is_gt[gt_rows.to(ok.device)] = True
             by_label["acc_own"].append(ok.view(b * n_act, k)[is_gt].flatten())
@@ -296,7 +296,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
             if y_post is not None:  # (b, K, H, D)
                 full_p = torch.cat([x[:, None].expand(-1, k, -1, -1), y_post], dim=2).flatten(0, 1)
                 stop_p = _stops(full_p, gt_labels.repeat_interleave(k), data_cfg, stop_fn, post_stop_gen)
-                ok_p = _classify_at_stop(classifier, full_p, stop_p, gt_labels.repeat_interleave(k))[1]
+                ok_p = classify_at_stop(classifier, full_p, stop_p, gt_labels.repeat_interleave(k))[1]
                 diag["diag_acc_posterior"].append(ok_p.float())
                 diag["diag_pred_len_posterior"].append(stop_lengths(stop_p, t_his).float())
         group_lens.append(lens)
@@ -313,7 +313,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     out["oracle_len"] = float(oracle_len.double().mean())
     out["len_err"], out["len_corr"] = length_agreement(own_len, oracle_len)
     if classifier is not None:
-        out.update(_distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
+        out.update(distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
         out["acc_gtlen"] = 100.0 * float(torch.cat(hits_gtlen).float().mean())
         for m, v in by_label.items():  # acc_other only when there are other labels (A > 1)
             if sum(x.numel() for x in v):
@@ -328,7 +328,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     return out, groups
 
 
-def _classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
+def classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
               ) -> tuple[torch.Tensor, torch.Tensor]:
     """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames (float64, CPU)."""
     dt = next(p.model.parameters()).dtype
@@ -357,7 +357,9 @@ def _warn_if_singular(generated: np.ndarray, gt: Mapping[str, tuple[np.ndarray, 
                     ", ".join(f"{k} {v}" for k, v in ranks.items()), dims)
 
 
-def _distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
+def distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
+    """``acc`` (%) of the hits ``(N,)`` and ``fid_tr`` / ``fid_te`` of the features ``(N, F)`` against ``p``'s GT
+    statistics (:func:`classify_at_stop` gives both)."""
     mu, sigma = feature_statistics(feats, centered=p.centered)
     _warn_if_singular(sigma, p.gt)
     return {"acc": 100.0 * float(hits.float().mean()),
@@ -414,8 +416,8 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
                "div_w": float(diversity_dtw(yk, lens, backend=str(eval_cfg["dtw_backend"])).mean()),
                "pred_len": float(lens.float().mean())}
         if classifier is not None:
-            f, ok = _classify_at_stop(classifier, full, stop, lab)
-            res.update(_distribution_scores(classifier, f, ok))
+            f, ok = classify_at_stop(classifier, full, stop, lab)
+            res.update(distribution_scores(classifier, f, ok))
         out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
         cur = cur_next
     return out

@@ -32,17 +32,16 @@ from pathlib import Path
 from typing import Any
 
 import hydra
-import torch
 from omegaconf import DictConfig, OmegaConf
 
 from wat.data.dataset import MotionDataset
-from wat.data.loading import STOP_TOLERANCE, load_split, oracle_timeline, resolve_stop_threshold, synthetic_spec
+from wat.data.loading import STOP_TOLERANCE, calibrated_threshold, load_split, oracle_timeline, synthetic_spec
 from wat.data.summary import stop_oracle
 from wat.data.synthetic import ensure_synthetic
 from wat.errors import DataError
 from wat.eval_classifier import EvalClassifier, load_eval_classifier
-from wat.metrics import feature_statistics, frechet_distance, stop_frames
-from wat.models.classifier import classify
+from wat.evaluate import classify_at_stop, distribution_scores
+from wat.metrics import stop_frames
 from wat.tracking import NullTracker
 
 log = logging.getLogger("wat.oracle")
@@ -52,25 +51,18 @@ def classifier_oracle(classifier: EvalClassifier, dataset: MotionDataset, data_c
                       ) -> dict[str, dict[str, float]]:
     """Acc (%) and FID_tr / FID_te of the GT of ``dataset`` read at its eq.-8 stop and at its recorded end.
 
-    The motions are the oracle's timelines (:func:`wat.data.loading.oracle_timeline`), classified as the
-    evaluation classifies samples (features at the read frame, the classifier's dtype and device).
+    The motions are the oracle's timelines (:func:`wat.data.loading.oracle_timeline`), read and scored as the
+    evaluation reads and scores samples (:func:`wat.evaluate.classify_at_stop`,
+    :func:`wat.evaluate.distribution_scores`).
 
     Returns:
         ``{"at_stop": {acc, fid_tr, fid_te}, "at_end": {...}}``.
     """
-    motion, end = oracle_timeline(dataset, data_cfg)
-    _, _, label = dataset.padded(motion.shape[1])
+    motion, end, label = oracle_timeline(dataset, data_cfg)
     stop = data_cfg["stop"]
     at_stop = stop_frames(motion, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"]))
-    dt = next(classifier.model.parameters()).dtype
-    out = {}
-    for name, frame in (("at_stop", at_stop), ("at_end", end)):
-        feats, logits = classify(classifier.model, motion.to(dt), frame, 256)
-        mu, sigma = feature_statistics(feats, centered=classifier.centered)
-        out[name] = {"acc": 100.0 * float((logits.argmax(1) == torch.from_numpy(label)).double().mean()),
-                     "fid_tr": frechet_distance(mu, sigma, *classifier.gt["train"]),
-                     "fid_te": frechet_distance(mu, sigma, *classifier.gt["test"])}
-    return out
+    return {name: distribution_scores(classifier, *classify_at_stop(classifier, motion, frame, label))
+            for name, frame in (("at_stop", at_stop), ("at_end", end))}
 
 
 def jitter_free_twin(data_cfg: Mapping[str, Any], data_dir: str, split: str) -> MotionDataset | None:
@@ -89,12 +81,16 @@ def jitter_free_twin(data_cfg: Mapping[str, Any], data_dir: str, split: str) -> 
 
 def oracle(data_cfg: Mapping[str, Any], data_dir: str, output_dir: str, centered: bool,
            with_classifier: bool) -> dict[str, Any]:
-    """Every measurement of the module docstring for one dataset config, as plain Python values."""
+    """Every measurement of the module docstring for one dataset config, as plain Python values
+    (``stop.threshold: auto`` measured at its calibrated value)."""
     train = load_split(data_cfg, data_dir, "train", with_transitions=False)
     test = load_split(data_cfg, data_dir, "test", with_transitions=False)
+    auto = calibrated_threshold(train, data_cfg)
+    if data_cfg["stop"]["threshold"] == "auto":
+        data_cfg = {**data_cfg, "stop": {**data_cfg["stop"], "threshold": auto}}
     out: dict[str, Any] = {"dataset": data_cfg["name"], "threshold": float(data_cfg["stop"]["threshold"]),
                            "window": int(data_cfg["stop"]["window"]), "tolerance": STOP_TOLERANCE,
-                           "auto_threshold": resolve_stop_threshold(data_cfg, data_dir),
+                           "auto_threshold": auto,
                            "stop": {"train": stop_oracle(train, data_cfg), "test": stop_oracle(test, data_cfg)}}
     twin = jitter_free_twin(data_cfg, data_dir, "test")
     if twin is not None:
@@ -133,8 +129,6 @@ def main(cfg: DictConfig) -> None:
     data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
     paths = {k: str(Path(v).expanduser().resolve()) for k, v in OmegaConf.to_container(cfg.paths, resolve=True).items()}
     try:
-        if data_cfg["stop"]["threshold"] == "auto":
-            data_cfg["stop"]["threshold"] = resolve_stop_threshold(data_cfg, paths["data_dir"])
         r = oracle(data_cfg, paths["data_dir"], paths["output_dir"], cfg.eval.fid_mode == "standard",
                    bool(cfg.get("oracle", {}).get("classifier", True)))
     except DataError as exc:

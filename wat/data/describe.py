@@ -15,7 +15,7 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
-from wat.data.loading import carve_validation, load_split, resolve_stop_threshold
+from wat.data.loading import calibrated_threshold, carve_validation, load_split
 from wat.data.summary import summarize, table1_row
 from wat.errors import DataError
 
@@ -26,9 +26,9 @@ def describe(cfg: DictConfig) -> dict[str, Any]:
     """Load both splits of ``cfg.dataset`` (generating the embedded data if needed) and summarise them."""
     data_dir = str(Path(cfg.paths.data_dir).expanduser().resolve())
     data_cfg = OmegaConf.to_container(cfg.dataset, resolve=True)
-    if data_cfg["stop"]["threshold"] == "auto":
-        data_cfg["stop"]["threshold"] = resolve_stop_threshold(data_cfg, data_dir)
     train = load_split(data_cfg, data_dir, "train", with_transitions=True)
+    if data_cfg["stop"]["threshold"] == "auto":
+        data_cfg["stop"]["threshold"] = calibrated_threshold(train, data_cfg)
     test = load_split(data_cfg, data_dir, "test", with_transitions=True)
     s = data_cfg["sampler"]
     stats = summarize(train, test, window_fraction=s["window_fraction"], window_min=s["window_min"], step=s["step"],

@@ -135,27 +135,33 @@ STOP_TOLERANCE = 2
 oracle of the stop criterion: ``wat.oracle``, ``dataset.stop.threshold: auto``)."""
 
 
-def oracle_timeline(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-    """The GT sequences as a perfect prediction's timeline ``(N, max_len + P, D)`` float64, and their last frames.
+def oracle_timeline(dataset: MotionDataset, data_cfg: Mapping[str, Any]
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The GT sequences as a perfect prediction's timeline ``(N, max_len + P, D)`` float64, their last frames
+    ``(N,)`` and their labels ``(N,)``.
 
     ``max_len + P`` = history plus horizon, the timeline the evaluation stops predictions on; the frames after
     each sequence's end repeat its last pose (:meth:`MotionDataset.padded`).
     """
     length = int(data_cfg["max_len"]) + int(data_cfg["sampler"]["padding"])
-    motion, end, _ = dataset.padded(max(length, int(data_cfg["max_len"]) + int(data_cfg["stop"]["window"])))
-    return torch.from_numpy(motion).double(), torch.from_numpy(end)
+    motion, end, label = dataset.padded(max(length, int(data_cfg["max_len"]) + int(data_cfg["stop"]["window"])))
+    return torch.from_numpy(motion).double(), torch.from_numpy(end), torch.from_numpy(label)
 
 
-def resolve_stop_threshold(data_cfg: Mapping[str, Any], data_dir: str) -> float:
-    """``dataset.stop.threshold: auto``: the δ of eq. 8 at which the *training* GT stops at its recorded ends.
+def calibrated_threshold(train: MotionDataset, data_cfg: Mapping[str, Any]) -> float:
+    """The δ of eq. 8 at which the training GT ``train`` stops at its recorded ends (``stop.threshold: auto``).
 
-    Loads the training split (generating the embedded data if needed) and returns
     :func:`wat.metrics.stop.calibrate_threshold` on its sequences followed by static frames, with the
     dataset's window and ``min_len`` and a tolerance of :data:`STOP_TOLERANCE` frames, rounded to 3
-    significant digits. The test split is never read. ``python -m wat.oracle`` reports how well it fits.
+    significant digits. ``python -m wat.oracle`` reports how well it fits.
     """
-    train = load_split(data_cfg, data_dir, "train", with_transitions=False)
-    motion, end = oracle_timeline(train, data_cfg)
+    motion, end, _ = oracle_timeline(train, data_cfg)
     delta, _ = calibrate_threshold(motion, end, int(data_cfg["stop"]["window"]), int(data_cfg["min_len"]),
                                    threshold_grid(), STOP_TOLERANCE)
     return float(f"{delta:.3g}")
+
+
+def resolve_stop_threshold(data_cfg: Mapping[str, Any], data_dir: str) -> float:
+    """``dataset.stop.threshold: auto``: :func:`calibrated_threshold` on the *training* split, loaded here
+    (generating the embedded data if needed). The test split is never read."""
+    return calibrated_threshold(load_split(data_cfg, data_dir, "train", with_transitions=False), data_cfg)

@@ -77,7 +77,7 @@ def stop_oracle(dataset: MotionDataset, data_cfg: Mapping[str, Any]) -> dict[str
         ``min_error``, ``mean_future`` (mean recorded future length ``T − t_his``), ``mean_stopped_future``
         (mean ``j* − t_his + 1``) and ``worst``: the action with the most early stops and their count.
     """
-    motion, end = oracle_timeline(dataset, data_cfg)
+    motion, end, _ = oracle_timeline(dataset, data_cfg)
     stop = data_cfg["stop"]
     err = end_errors(motion, end, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"])).numpy()
     labels = np.concatenate([[a] * len(dataset.sequences[a]) for a in dataset.actions])
