@@ -5,7 +5,10 @@ Reads the finished runs of one experiment (``reports.runs``), builds every table
 samples (``reports.figures``), and writes everything at once into ``--out`` (default
 ``reports_out/``): ``table<N>.{tex,md,csv}``, ``tables.md`` (all tables), ``tables.tex`` (a
 document that ``\\input``s them; compiles with pdflatex), ``missing.txt`` (the ``python -m wat.run``
-commands of the runs a table lacks; also printed) and ``figures/``. Tables 2, 5 and 6 end each dataset with the
+commands of the runs a table lacks; also printed) and ``figures/``; with ``--variance-split`` also
+``variance_split.{md,csv}``: each cell's variance split into training seeds, evaluation seeds and the
+evaluator's classifier seeds, and the differences no larger than the evaluator's own spread
+(``reports.variance``). Tables 2, 5 and 6 end each dataset with the
 reference rows (GT oracle, label-blind, nearest neighbour); what they flag (a method above the oracle's
 own-label Acc or below its FIDs, the label-blind row above chance on other-label Acc) is printed as a warning
 and written under the Markdown table.
@@ -29,6 +32,8 @@ from reports.missing import missing_commands
 from reports.render import to_frame, to_latex, to_markdown
 from reports.runs import check_identity, load_runs, one_per_seed, only_seeds, parse_seeds
 from reports.tables import SpecError, Table, build_table, load_specs
+from reports.variance import split_table
+from reports.variance import to_markdown as variance_markdown
 
 log = logging.getLogger("reports")
 
@@ -95,8 +100,9 @@ def build_all(specs: Mapping[str, Any], runs: pd.DataFrame, datasets: Sequence[s
 
 
 def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out: Path, missing: list[str],
-                  figures_from: Any = None) -> list[Path]:
-    """Write every file into a temporary folder, then move them into ``out`` (all or nothing)."""
+                  figures_from: Any = None, runs: pd.DataFrame | None = None) -> list[Path]:
+    """Write every file into a temporary folder, then move them into ``out`` (all or nothing); with ``runs`` also
+    ``variance_split.md`` / ``.csv`` (:mod:`reports.variance`) of every table written."""
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out, prefix=".build-") as tmp:
         stage = Path(tmp)
@@ -114,6 +120,12 @@ def write_outputs(tables: list[Table], specs: Mapping[str, Any], over: str, out:
             to_frame(t, specs).to_csv(stage / f"{t.name}.csv", index=False)
             md_all.append(md)
             inputs.append(rf"\input{{{t.name}.tex}}")
+        if runs is not None:
+            parts = [split_table(t, runs) for t in tables if t.rows and t.spec.get("kind", "stats") != "values"]
+            frame = pd.concat([f for f, _ in parts], ignore_index=True) if parts else pd.DataFrame()
+            frame.to_csv(stage / "variance_split.csv", index=False)
+            (stage / "variance_split.md").write_text(variance_markdown(frame, [x for _, ls in parts for x in ls])
+                                                     if not frame.empty else "# Variance split by source\n\nno cells\n")
         (stage / "tables.md").write_text("\n".join(md_all))
         (stage / "tables.tex").write_text(DOCUMENT % "\n\\clearpage\n".join(inputs))
         (stage / "missing.txt").write_text("".join(line + "\n" for line in missing))
@@ -144,6 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--include-sweeps", action="store_true", help="also use sweep trials (tag 'study')")
     p.add_argument("--seeds", default=None, help="comma-separated training seeds to use (default: all)")
+    p.add_argument("--variance-split", action="store_true",
+                   help="also write variance_split.md/.csv: each cell's variance split into training seeds, "
+                        "evaluation seeds and the evaluator's classifier seeds (reports/variance.py)")
     p.add_argument("--allow-mixed", action="store_true", help="build a dataset's tables from runs of different data "
                    "files or evaluators (tags data_sha256, evaluator_sha256): only warn")
     args = p.parse_args(argv)
@@ -176,7 +191,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         def figures(folder: Path) -> None:
             draw_all(runs, uri, specs, folder, datasets)
     out = Path(args.out)
-    written = write_outputs(tables, specs, args.over, out, missing, figures)
+    written = write_outputs(tables, specs, args.over, out, missing, figures, runs if args.variance_split else None)
     log.info("%d runs from %s (experiment %s) -> %d files in %s", len(runs), uri, experiment, len(written), out)
     if missing:
         log.warning("missing runs (cells show —); to produce them:\n%s", "\n".join(missing))

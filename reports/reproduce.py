@@ -1,4 +1,4 @@
-"""``python -m reports.reproduce [--scale smoke|default|paper] [overrides...]``: one command for all tables.
+"""``python -m reports.reproduce [--scale smoke|default|variance|converged|paper] [overrides...]``: all tables.
 
 Derives from the table specs every (dataset, method, backbone, ablation) group that Tables 2-6
 need on the scale's datasets (the reference rows of Tables 2, 5 and 6 included: GT oracle, label-blind,
@@ -9,7 +9,7 @@ an interrupted one resumes; DLow trains its first stage itself), all nested unde
 run in the scale's experiment, then
 builds every table and figure like ``python -m reports.build``. Scales live in
 ``reports/reproduce.yaml``; extra Hydra overrides apply to every run. Prints progress with an ETA
-and writes ``timings.csv`` (seconds per run) next to the tables.
+and writes ``timings.csv`` (seconds per run) and ``variance_split.md`` (``reports.variance``) next to the tables.
 """
 
 from __future__ import annotations
@@ -225,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from reports.figures import draw_all
 
     write_outputs(tables, specs, over, out, missing_commands(tables, runs),
-                  lambda folder: draw_all(runs, uri, specs, folder, sc["datasets"]))
+                  lambda folder: draw_all(runs, uri, specs, folder, sc["datasets"]), runs)  # + variance_split.md
     code = 0
     if sc.get("claims"):  # the paper's claims checked on the same runs: claims.md, claims.csv
         from reports.claims import write_claims

@@ -24,12 +24,19 @@ scales:
     seeds: [0]
     jobs: 2
     claims: true
-    overrides: [dataset.val=null, trainer=debug, eval=quick, dataset.classifier.epochs=1,
-                dataset.classifier.epochs_fix=0, dataset.classifier.steps_per_epoch=2]
+    overrides: [dataset.val=null, trainer=debug, eval=quick]
   default:
     description: "the default preset with the default trainer (30 epochs) and protocol (README tables)"
     datasets: [synthetic]
     seeds: [0]
+    overrides: [dataset.val=null]
+  variance:
+    description: "the variance split (docs/evaluation.md): the rows of Table 2 at the default trainer and protocol (the default scale's runs for seed 0), 3 training seeds, 2 at once, ± over training seeds; every scale writes variance_split.md"
+    datasets: [synthetic]
+    tables: [table2]
+    seeds: [0, 1, 2]
+    jobs: 2
+    over: train
     overrides: [dataset.val=null]
   converged:
     description: "every row of Tables 2-6 trained to its validation plateau (trainer=converged), 3 training seeds, 2 runs at once (docs/convergence.md: 149 min for the 39 jobs on 2 cores)"

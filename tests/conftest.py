@@ -15,9 +15,13 @@ from wat.config import CONF_DIR as _CONF_DIR
 from wat.config import compose_config
 
 CONF_DIR = str(_CONF_DIR)
-FAST = ["trainer=debug", "eval=quick", "dataset.classifier.epochs=1", "dataset.classifier.epochs_fix=0",
-        "dataset.classifier.steps_per_epoch=2"]
-"""Overrides of a seconds-long end-to-end run (two tiny epochs, the tiny protocol, a one-epoch classifier)."""
+FAST = ["trainer=debug", "eval=quick"]
+"""Overrides of a seconds-long end-to-end run (two tiny epochs, the tiny protocol; the pinned evaluator)."""
+
+TRAIN_CLASSIFIER = ["dataset.classifier.source=train", "dataset.classifier.seeds=[0,1]", "dataset.classifier.epochs=1",
+                    "dataset.classifier.epochs_fix=0", "dataset.classifier.steps_per_epoch=2"]
+"""Overrides that build a tiny two-member evaluator here (``source: train``) instead of the pinned one: for tests of
+that path, and of data the pinned evaluator refuses."""
 
 
 def official_clone() -> Path:

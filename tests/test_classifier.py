@@ -227,13 +227,13 @@ def test_train_classifier_learns_and_is_deterministic() -> None:
     sample = _sampler(motion, stop, label, 32)
     model = tiny_model(0).double()
     kw = {"epochs": 6, "epochs_fix": 3, "steps_per_epoch": 8, "lr": 1e-2, "seed": 7, "progress": False}
-    losses = train_classifier(model, sample, **kw)
+    losses = train_classifier(model, sample, **kw).losses
     assert len(losses) == 6 and all(np.isfinite(losses)) and losses[-1] < losses[0]
     assert not model.training
     _, logits = classify(model, motion, stop, batch=64)
     assert (logits.argmax(1) == label).double().mean() > 0.9
     again = tiny_model(0).double()
-    assert train_classifier(again, sample, **kw) == losses
+    assert train_classifier(again, sample, **kw).losses == losses
     for a, b in zip(model.state_dict().values(), again.state_dict().values(), strict=True):
         assert torch.equal(a, b)
 
@@ -242,10 +242,33 @@ def test_train_classifier_with_bn_and_dropout_is_deterministic() -> None:
     motion, stop, label = _offset_task(10)
     sample = _sampler(motion, stop, label, 16)
     kw = {"epochs": 3, "epochs_fix": 1, "steps_per_epoch": 3, "lr": 2e-3, "seed": 3, "progress": False}
-    runs = [train_classifier(tiny_model(5, use_bn=True, dropout=0.1), sample, **kw) for _ in range(2)]
+    runs = [train_classifier(tiny_model(5, use_bn=True, dropout=0.1), sample, **kw).losses for _ in range(2)]
     assert runs[0] == runs[1]
-    other = train_classifier(tiny_model(5, use_bn=True, dropout=0.1), sample, **{**kw, "seed": 4})
+    other = train_classifier(tiny_model(5, use_bn=True, dropout=0.1), sample, **{**kw, "seed": 4}).losses
     assert other != runs[0]
+
+
+def test_train_classifier_keeps_the_best_validation_epoch_and_stops_early() -> None:
+    """A scripted criterion, lowest after epoch 1 (of equals the first): the model ends with exactly the weights it
+    had after that epoch; with patience 2 training stops after epoch 3; without a criterion the last epoch is kept."""
+    motion, stop, label = _offset_task(10)
+    sample = _sampler(motion, stop, label, 16)
+    kw = {"epochs": 8, "epochs_fix": 8, "steps_per_epoch": 2, "lr": 1e-2, "seed": 1, "progress": False}
+    script, snapshots = iter([3.0, 1.0, 2.0, 1.0, 0.5, 0.1]), []
+
+    def criterion(model: ActionClassifier) -> float:
+        snapshots.append({k: v.clone() for k, v in model.state_dict().items()})
+        return next(script)
+
+    model = tiny_model(0).double()
+    fit = train_classifier(model, sample, **kw, validate=criterion, patience=2)
+    assert fit.best_epoch == 1 and fit.val_losses == [3.0, 1.0, 2.0, 1.0] and len(fit.losses) == 4
+    assert not model.training
+    for name, value in model.state_dict().items():
+        assert torch.equal(value, snapshots[1][name]), name
+    assert not torch.equal(snapshots[1]["c_out.weight"], snapshots[3]["c_out.weight"])  # it did train on
+    plain = train_classifier(tiny_model(0).double(), sample, **kw)
+    assert plain.best_epoch == 7 and plain.val_losses == [] and len(plain.losses) == 8
 
 
 def test_classify_restores_mode_and_casts() -> None:
@@ -259,11 +282,11 @@ def test_classify_restores_mode_and_casts() -> None:
     assert empty_f.shape == (0, 12) and empty_l.shape == (0, 3)
 
 
-def test_trained_classifier_ignores_the_process_thread_count(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A classifier this project trains is trained and its GT features computed on CLASSIFIER_THREADS
-    threads whatever the process's count (a seeded classifier trained on 1 and on 2 threads is a different
-    network, docs/evaluation.md), and the process's count is restored afterwards."""
-    from conftest import FAST, resolved
+def test_built_evaluator_ignores_the_process_thread_count(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """An evaluator this project builds (``source: train``) trains every member on CLASSIFIER_THREADS threads whatever
+    the process's count (a seeded classifier trained on 1 and on 2 threads is a different network,
+    docs/evaluation.md), the process's count is restored, and the second load reads the cached file (no training)."""
+    from conftest import FAST, TRAIN_CLASSIFIER, resolved
 
     from wat import eval_classifier as ec
     from wat.config import compose_config
@@ -271,25 +294,22 @@ def test_trained_classifier_ignores_the_process_thread_count(tmp_path: Path, mon
     from wat.run import load_data
     from wat.tracking import NullTracker
 
-    seen: dict[str, list[int]] = {"train": [], "features": []}
-    real_train, real_features = ec.train_classifier, ec._gt_features
+    seen: list[int] = []
+    real_train = ec.train_classifier
 
-    def train(*a: object, **k: object) -> list[float]:
-        seen["train"].append(torch.get_num_threads())
+    def train(*a: object, **k: object) -> object:
+        seen.append(torch.get_num_threads())
         return real_train(*a, **k)
 
-    def features(*a: object, **k: object) -> object:
-        seen["features"].append(torch.get_num_threads())
-        return real_features(*a, **k)
-
     monkeypatch.setattr(ec, "train_classifier", train)
-    monkeypatch.setattr(ec, "_gt_features", features)
-    cfg = compose_config([*FAST, f"paths.data_dir={tmp_path / 'data'}", f"paths.output_dir={tmp_path / 'out'}"])
+    cfg = compose_config([*FAST, *TRAIN_CLASSIFIER, f"paths.data_dir={tmp_path / 'data'}",
+                          f"paths.output_dir={tmp_path / 'out'}"])
     data_cfg = resolved(cfg, "dataset")
     data = load_data(data_cfg, str(tmp_path / "data"))
     with torch_threads(2):
-        for _ in range(2):  # trains it, then reads the cached one (GT features only)
-            ec.load_eval_classifier(data_cfg, data.train, data.test, str(tmp_path / "out"), False, NullTracker())
-            assert torch.get_num_threads() == 2
-    assert seen["train"] == [ec.CLASSIFIER_THREADS] == [1]
-    assert seen["features"] == [1] * 4  # train and test, once when trained and once from the cache
+        args = (data_cfg, data.training_split, data.test, str(tmp_path / "out"), False, NullTracker())
+        first = ec.load_eval_classifier(*args)
+        assert torch.get_num_threads() == 2
+        again = ec.load_eval_classifier(*args)
+    assert seen == [ec.CLASSIFIER_THREADS] * 2 == [1, 1]  # two members, trained once
+    assert first.info["sha256"] == again.info["sha256"] and first.seeds == [0, 1]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -106,6 +107,17 @@ class ScriptedCVAE(Scripted):
         return batch.future[:, None].expand(-1, k, -1, -1)  # (B, K, H, D)
 
 
+ONE = SimpleNamespace(seeds=[0])
+"""Stands in for a one-member evaluator where the classifier reading is scripted."""
+
+
+def _reading(hits: torch.Tensor) -> object:
+    """A one-member :class:`wat.evaluate.Reading` with the given hits (features unused)."""
+    from wat.evaluate import Reading
+
+    return Reading(torch.zeros(1, len(hits), 1), hits, hits[None])
+
+
 def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionDataset,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_posterior`` decodes the posterior
@@ -118,12 +130,12 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
 
     def fake_classify(classifier, motion, stop, label):  # noqa: ANN001, ANN202
         reads.append((motion.clone(), stop.clone()))
-        return torch.zeros(len(stop), 1), stop % 2 == 0
+        return _reading(stop % 2 == 0)
 
     monkeypatch.setattr(ev, "classify_at_stop", fake_classify)
-    monkeypatch.setattr(ev, "distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    monkeypatch.setattr(ev, "distribution_scores", lambda c, r: {"acc": 100.0 * float(r.hits.float().mean())})
     model = ScriptedCVAE(move=12)
-    m, _ = evaluate_seed(model, test_split, EV, DS, 0, torch.float64, classifier=object())
+    m, _ = evaluate_seed(model, test_split, EV, DS, 0, torch.float64, classifier=ONE)
     hist = ev.draw_histories(test_split, EV["histories_per_action"], np.random.default_rng(0))
     gt_len = np.array([len(s) - 5 for _, s in hist])  # (4,): 2 histories per action
     n_act, k = 2, EV["k"]
@@ -146,7 +158,7 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
         assert int(torch.cat([pb.end_index for pb in model.posterior_batches])[j]) == t - 1
         assert int(torch.cat([pb.action for pb in model.posterior_batches])[j]) == ai
     reads.clear()
-    m2, _ = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=object())
+    m2, _ = evaluate_seed(Scripted(move=12), test_split, EV, DS, 0, torch.float64, classifier=ONE)
     assert "diag_acc_posterior" not in m2 and m2["acc_own"] == 100.0
     np.testing.assert_equal({k: v for k, v in m2.items() if not k.startswith("diag")},  # NaN equals NaN here
                             {k: v for k, v in m.items() if not k.startswith("diag")})  # the diagnostics' own streams
@@ -161,13 +173,13 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
     import wat.evaluate as ev
 
     def history_reader(classifier, motion, stop, label):  # noqa: ANN001, ANN202
-        return torch.zeros(len(stop), 1), (motion[:, 0, 0] > 2.5).long() == label
+        return _reading((motion[:, 0, 0] > 2.5).long() == label)
 
     monkeypatch.setattr(ev, "classify_at_stop", history_reader)
-    monkeypatch.setattr(ev, "distribution_scores", lambda c, f, hits: {"acc": 100.0 * float(hits.float().mean())})
+    monkeypatch.setattr(ev, "distribution_scores", lambda c, r: {"acc": 100.0 * float(r.hits.float().mean())})
     for diagnostics in (True, False):
         m, _ = evaluate_seed(Scripted(move=12), test_split, {**EV, "diagnostics": diagnostics}, DS, 0,
-                             torch.float64, classifier=object())
+                             torch.float64, classifier=ONE)
         assert (m["acc_own"], m["acc_other"], m["acc"]) == (100.0, 0.0, 50.0)
     coin = torch.Generator().manual_seed(0)
     drawn: list[torch.Tensor] = []
@@ -175,11 +187,11 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
     def random_hits(classifier, motion, stop, label):  # noqa: ANN001, ANN202
         hits = torch.rand(len(stop), generator=coin) < 0.5
         drawn.append(hits)
-        return torch.zeros(len(stop), 1), hits
+        return _reading(hits)
 
     monkeypatch.setattr(ev, "classify_at_stop", random_hits)
     ev3 = {**EV, "diagnostics": False, "batch_histories": 4}  # one chunk: 4 histories x 2 labels x K samples
-    m, _ = evaluate_seed(Scripted(move=12), test_split, ev3, DS, 0, torch.float64, classifier=object())
+    m, _ = evaluate_seed(Scripted(move=12), test_split, ev3, DS, 0, torch.float64, classifier=ONE)
     at_stop = drawn[0].view(4, 2, EV["k"])  # drawn[1] is the fixed-duration reading (acc_gtlen)
     own_label = [ai for ai, _ in ev.draw_histories(test_split, 2, np.random.default_rng(0))]  # [0, 0, 1, 1]
     own = torch.stack([at_stop[j, ai] for j, ai in enumerate(own_label)])  # (4, K)

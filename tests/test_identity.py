@@ -12,8 +12,9 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch
-from conftest import FAST, compose_cfg
+from conftest import FAST, TRAIN_CLASSIFIER, compose_cfg
 
+from wat.eval_classifier import read_evaluator
 from wat.files import file_sha256
 from wat.readers import read_npz, read_torch
 from wat.run import CHECKPOINT, IDENTITY_FILE, evaluate_finished, execute
@@ -23,7 +24,9 @@ pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 def _cfg(tmp: Path, extra: list[str]) -> object:
-    return compose_cfg([f"paths.output_dir={tmp / 'out'}", f"paths.data_dir={tmp / 'data'}", *FAST, *extra])
+    # an evaluator built here (the pinned one refuses the altered data files some tests write)
+    return compose_cfg([f"paths.output_dir={tmp / 'out'}", f"paths.data_dir={tmp / 'data'}", *FAST, *TRAIN_CLASSIFIER,
+                        *extra])
 
 
 @pytest.fixture(scope="module")
@@ -134,11 +137,11 @@ def test_a_run_of_another_evaluator_is_trained_again(base: tuple[Path, object], 
                                                      monkeypatch: pytest.MonkeyPatch,
                                                      caplog: pytest.LogCaptureFixture) -> None:
     root = _copy(base, tmp_path)
-    (ck,) = (root / "out" / "classifiers").rglob("classifier.pt")
-    state = read_torch(ck)
-    name = next(k for k, v in state["model"].items() if v.is_floating_point())
-    state["model"][name] = state["model"][name] + 1e-3  # the cached classifier changed, the config did not
-    torch.save(state, ck)
+    (ck,) = (root / "out" / "classifiers").rglob("evaluator.npz")
+    arrays = read_evaluator(ck)
+    name = next(k for k in arrays if k.startswith("member0/"))
+    arrays[name] = arrays[name] + np.float32(1e-3)  # the cached evaluator changed, the config did not
+    np.savez_compressed(ck, **arrays)
     _fit_raises(monkeypatch)
     with caplog.at_level(logging.INFO, "wat"), pytest.raises(Retrained):
         execute(_cfg(root, ["tracking=none"]))

@@ -21,7 +21,7 @@ LAYERS = [
     {"wat.train"},
     {"wat.eval_classifier"},
     {"wat.evaluate"},
-    {"wat.run", "wat.oracle"},
+    {"wat.run", "wat.oracle", "wat.build_evaluator"},
 ]
 RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 

@@ -1,7 +1,8 @@
 """Two jobs that start at once on fresh data and output folders: shared files are created once.
 
 Each process composes the config, loads the embedded dataset (generating it if missing), loads the
-evaluation classifier (training and caching it if missing) and opens the MLflow experiment of a new
+evaluation classifier (building and caching it if missing, dataset.classifier.source=train) and opens the
+MLflow experiment of a new
 sqlite store, all released at the same instant. Exactly one of them generates the data and trains the
 classifier (the other waits on the lock and reuses them), both end with the same files, and the store
 holds one experiment.
@@ -14,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from conftest import FAST
+from conftest import FAST, TRAIN_CLASSIFIER
 
 JOB = r"""
 import logging, sys, time
@@ -31,14 +32,16 @@ cfg = OmegaConf.to_container(compose_config(overrides), resolve=True)
 while not (tmp / "go").exists():  # released together
     time.sleep(0.005)
 data = load_data(cfg["dataset"], cfg["paths"]["data_dir"])
-clf = load_eval_classifier(cfg["dataset"], data.train, data.test, cfg["paths"]["output_dir"], False, NullTracker())
+clf = load_eval_classifier(cfg["dataset"], data.training_split, data.test, cfg["paths"]["output_dir"], False,
+                           NullTracker())
 exp = experiment_id(mlflow_client("sqlite:///" + str(tmp / "out" / "mlflow.db")), "wat")
-print("RESULT", clf.info["fingerprint"], exp)
+print("RESULT", clf.info["sha256"], exp)
 """
 
 
 def test_two_racing_jobs_create_shared_files_once(tmp_path: Path) -> None:
-    overrides = [f"paths.data_dir={tmp_path / 'data'}", f"paths.output_dir={tmp_path / 'out'}", *FAST]
+    overrides = [f"paths.data_dir={tmp_path / 'data'}", f"paths.output_dir={tmp_path / 'out'}", *FAST,
+                 *TRAIN_CLASSIFIER]
     (tmp_path / "out").mkdir()
     procs = [subprocess.Popen([sys.executable, "-c", JOB, str(tmp_path), *overrides], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True) for _ in range(2)]
@@ -47,11 +50,11 @@ def test_two_racing_jobs_create_shared_files_once(tmp_path: Path) -> None:
     outs = [p.communicate(timeout=300)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), "\n".join(o[-2000:] for o in outs)
     results = [next(line for line in o.splitlines() if line.startswith("RESULT")) for o in outs]
-    assert results[0] == results[1]  # same classifier fingerprint, same experiment id
+    assert results[0] == results[1]  # same evaluator, same experiment id
     text = "\n".join(outs)
     assert text.count("generated synthetic dataset") == 1
-    assert text.count("training the evaluation classifier") == 1
-    assert text.count("(cached; its test accuracy") == 1  # the other job reused it
+    assert text.count("building the evaluation classifier") == 1
+    assert text.count("(cached here;") == 1  # the other job reused it
     assert len([f for f in (tmp_path / "data" / "synthetic").iterdir() if f.is_dir()]) == 1
-    cached = list((tmp_path / "out" / "classifiers").glob("*/classifier.pt"))
+    cached = list((tmp_path / "out" / "classifiers").glob("*/evaluator.npz"))
     assert len(cached) == 1 and not list((tmp_path / "out" / "classifiers").glob("*/*.tmp*"))

@@ -127,7 +127,7 @@ def test_oracle_through_the_protocol(splits: dict[str, MotionDataset]) -> None:
         net = ActionClassifier(n_features=2, n_action=2, nh_rnn=8, nh_mlp=[6, 4], use_bn=False, dropout=0.0)
     net = net.double()
     gt = {"train": (np.zeros(4), np.eye(4)), "test": (np.zeros(4), np.eye(4))}
-    classifier = EvalClassifier(model=net, gt=gt, centered=False, info={})
+    classifier = EvalClassifier(members=[net], seeds=[0], gt=[gt], centered=False, info={})
     oracle = GTOracle(splits=["test"])
     oracle.attach(splits)
     m, groups = evaluate_seed(oracle, test, ev, ds, 7, torch.float64, classifier)

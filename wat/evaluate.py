@@ -71,8 +71,8 @@ from one fixed test history (the same for every method on a dataset) for the qua
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -80,7 +80,7 @@ import torch
 from wat.data.dataset import MotionDataset
 from wat.data.loading import horizon_of
 from wat.data.training_sampler import history_start
-from wat.eval_classifier import EvalClassifier
+from wat.eval_classifier import EvalClassifier, ensemble_probabilities
 from wat.metrics import (
     ade,
     ade_dtw,
@@ -92,7 +92,6 @@ from wat.metrics import (
     stop_frames,
     stop_lengths,
 )
-from wat.models.classifier import classify
 from wat.models.predictor import Predictor
 from wat.types import MotionBatch
 
@@ -255,15 +254,14 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     per_group: dict[str, list[torch.Tensor]] = {m: [] for m in ("div", "div_w", "ade", "ade_w", "pred_len", "stopped")}
     per_history: dict[str, list[torch.Tensor]] = {"own_len": [], "oracle_len": []}  # (b,) per chunk, GT label
     group_lens: list[torch.Tensor] = []
-    feats: list[torch.Tensor] = []
-    hits: list[torch.Tensor] = []
+    readings: list[Reading] = []
     model.eval()
     bh = int(eval_cfg["batch_histories"])
     diagnostics = bool(eval_cfg["diagnostics"]) and classifier is not None
     post_gen = torch.Generator(device=dev).manual_seed(seed + 7)  # the diagnostics' own streams
     post_stop_gen = torch.Generator().manual_seed(seed + 8)
     hits_gtlen: list[torch.Tensor] = []
-    by_label: dict[str, list[torch.Tensor]] = {"acc_own": [], "acc_other": []}  # hits per label group
+    by_label: dict[str, list[tuple[torch.Tensor, torch.Tensor]]] = {"acc_own": [], "acc_other": []}  # hits per group
     diag: dict[str, list[torch.Tensor]] = {"diag_acc_posterior": [], "diag_pred_len_posterior": []}
     for i in range(0, len(hist), bh):
         chunk = hist[i : i + bh]
@@ -280,15 +278,15 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["div"].append(diversity(y[:, :, :div_frames]))
         per_group["div_w"].append(diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])))
         if classifier is not None:
-            f, ok = classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
-            feats.append(f)
-            hits.append(ok)
+            r = classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
+            readings.append(r)
             at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
-            hits_gtlen.append(classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k))[1])
-            is_gt = torch.zeros(b * n_act, dtype=torch.bool, device=ok.device)  # (b*A,) drawn with the GT label
-            is_gt[gt_rows.to(ok.device)] = True
-            by_label["acc_own"].append(ok.view(b * n_act, k)[is_gt].flatten())
-            by_label["acc_other"].append(ok.view(b * n_act, k)[~is_gt].flatten())
+            hits_gtlen.append(classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k)).hits)
+            is_gt = torch.zeros(b * n_act, dtype=torch.bool)  # (b*A,) drawn with the GT label
+            is_gt[gt_rows.cpu()] = True
+            ens, mem = r.hits.view(b * n_act, k), r.member_hits.view(-1, b * n_act, k)  # (b*A, K), (M, b*A, K)
+            by_label["acc_own"].append((ens[is_gt].flatten(), mem[:, is_gt].flatten(1)))
+            by_label["acc_other"].append((ens[~is_gt].flatten(), mem[:, ~is_gt].flatten(1)))
         if diagnostics:
             gt_labels = torch.tensor([ai for ai, _ in chunk], device=dev)
             y_post = model.sample_posterior(posterior_batch(x, gt_labels, gt_pad, gt_len, horizon, data_cfg), k,
@@ -296,7 +294,7 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
             if y_post is not None:  # (b, K, H, D)
                 full_p = torch.cat([x[:, None].expand(-1, k, -1, -1), y_post], dim=2).flatten(0, 1)
                 stop_p = _stops(full_p, gt_labels.repeat_interleave(k), data_cfg, stop_fn, post_stop_gen)
-                ok_p = classify_at_stop(classifier, full_p, stop_p, gt_labels.repeat_interleave(k))[1]
+                ok_p = classify_at_stop(classifier, full_p, stop_p, gt_labels.repeat_interleave(k)).hits
                 diag["diag_acc_posterior"].append(ok_p.float())
                 diag["diag_pred_len_posterior"].append(stop_lengths(stop_p, t_his).float())
         group_lens.append(lens)
@@ -313,11 +311,12 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     out["oracle_len"] = float(oracle_len.double().mean())
     out["len_err"], out["len_corr"] = length_agreement(own_len, oracle_len)
     if classifier is not None:
-        out.update(distribution_scores(classifier, torch.cat(feats), torch.cat(hits)))
+        out.update(distribution_scores(classifier, cat_readings(readings)))
         out["acc_gtlen"] = 100.0 * float(torch.cat(hits_gtlen).float().mean())
         for m, v in by_label.items():  # acc_other only when there are other labels (A > 1)
-            if sum(x.numel() for x in v):
-                out[m] = 100.0 * float(torch.cat(v).double().mean())
+            if sum(e.numel() for e, _ in v):
+                out[m] = 100.0 * float(torch.cat([e for e, _ in v]).double().mean())
+                out.update(_per_member(classifier, m, torch.cat([h for _, h in v], dim=1).double().mean(1) * 100.0))
     for m, v in diag.items():
         if v:
             out[m] = float(torch.cat(v).double().mean().cpu()) * (100.0 if m.startswith("diag_acc") else 1.0)
@@ -328,12 +327,38 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
     return out, groups
 
 
-def classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor
-              ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Classifier features ``(N, F)`` and hits ``(N,)`` of motions read at their stop frames (float64, CPU)."""
-    dt = next(p.model.parameters()).dtype
-    f, logits = classify(p.model, motion.to(dt), stop, 512)  # on the classifier's device, returned on the CPU
-    return f, logits.argmax(1) == label.to(logits.device)
+class Reading(NamedTuple):
+    """The evaluator's reading of ``N`` motions at their stop frames (:func:`classify_at_stop`), on the CPU.
+
+    Attributes:
+        feats: ``(M, N, F)`` float64 features of each of the ``M`` members.
+        hits: ``(N,)`` bool, the ensemble's (argmax of the mean of the members' probabilities) equals the label.
+        member_hits: ``(M, N)`` bool, each member's argmax equals the label.
+    """
+
+    feats: torch.Tensor
+    hits: torch.Tensor
+    member_hits: torch.Tensor
+
+
+def classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor) -> Reading:
+    """The evaluator's :class:`Reading` of motions ``(N, T, D)`` read at their stop frames ``(N,)``, labels ``(N,)``."""
+    feats, probs = p.read(motion, stop, 512)  # each member on its device, returned on the CPU
+    lab = label.to("cpu")
+    return Reading(feats, ensemble_probabilities(probs).argmax(1) == lab, probs.argmax(-1) == lab[None])
+
+
+def cat_readings(readings: Sequence[Reading]) -> Reading:
+    """Readings of consecutive chunks as one."""
+    return Reading(torch.cat([r.feats for r in readings], 1), torch.cat([r.hits for r in readings]),
+                   torch.cat([r.member_hits for r in readings], 1))
+
+
+def _per_member(p: EvalClassifier, name: str, values: torch.Tensor | Sequence[float]) -> dict[str, float]:
+    """Each member's value of metric ``name`` as ``<name>_clf<seed>`` (none for a one-member evaluator)."""
+    if len(p.seeds) < 2:
+        return {}
+    return {f"{name}_clf{seed}": float(v) for seed, v in zip(p.seeds, values, strict=True)}
 
 
 _WARNED_SINGULAR: list[bool] = []
@@ -357,14 +382,21 @@ def _warn_if_singular(generated: np.ndarray, gt: Mapping[str, tuple[np.ndarray, 
                     ", ".join(f"{k} {v}" for k, v in ranks.items()), dims)
 
 
-def distribution_scores(p: EvalClassifier, feats: torch.Tensor, hits: torch.Tensor) -> dict[str, float]:
-    """``acc`` (%) of the hits ``(N,)`` and ``fid_tr`` / ``fid_te`` of the features ``(N, F)`` against ``p``'s GT
-    statistics (:func:`classify_at_stop` gives both)."""
-    mu, sigma = feature_statistics(feats, centered=p.centered)
-    _warn_if_singular(sigma, p.gt)
-    return {"acc": 100.0 * float(hits.float().mean()),
-            "fid_tr": frechet_distance(mu, sigma, *p.gt["train"]),
-            "fid_te": frechet_distance(mu, sigma, *p.gt["test"])}
+def distribution_scores(p: EvalClassifier, r: Reading) -> dict[str, float]:
+    """``acc`` (%, the ensemble's hits) and ``fid_tr`` / ``fid_te`` (the mean over members of each member's Fréchet
+    distance of its features to its own GT statistics) of a :class:`Reading`; with more than one member also each
+    member's ``acc_clf<seed>`` / ``fid_tr_clf<seed>`` / ``fid_te_clf<seed>`` (its own hits and distances)."""
+    fids: dict[str, list[float]] = {"fid_tr": [], "fid_te": []}
+    for feats, gt in zip(r.feats, p.gt, strict=True):
+        mu, sigma = feature_statistics(feats, centered=p.centered)
+        _warn_if_singular(sigma, gt)
+        fids["fid_tr"].append(frechet_distance(mu, sigma, *gt["train"]))
+        fids["fid_te"].append(frechet_distance(mu, sigma, *gt["test"]))
+    out = {"acc": 100.0 * float(r.hits.float().mean()), **{m: float(np.mean(v)) for m, v in fids.items()}}
+    out.update(_per_member(p, "acc", (100.0 * r.member_hits.double().mean(1)).tolist()))
+    for m, v in fids.items():
+        out.update(_per_member(p, m, v))
+    return out
 
 
 def _chain_step(model: Predictor, cur: torch.Tensor, lab: torch.Tensor, horizon: int, data_cfg: Mapping[str, Any],
@@ -416,8 +448,7 @@ def evaluate_chains(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping
                "div_w": float(diversity_dtw(yk, lens, backend=str(eval_cfg["dtw_backend"])).mean()),
                "pred_len": float(lens.float().mean())}
         if classifier is not None:
-            f, ok = classify_at_stop(classifier, full, stop, lab)
-            res.update(distribution_scores(classifier, f, ok))
+            res.update(distribution_scores(classifier, classify_at_stop(classifier, full, stop, lab)))
         out.update({f"step{s + 1}_{m}": v for m, v in res.items()})
         cur = cur_next
     return out

@@ -61,7 +61,7 @@ def classifier_oracle(classifier: EvalClassifier, dataset: MotionDataset, data_c
     motion, end, label = oracle_timeline(dataset, data_cfg)
     stop = data_cfg["stop"]
     at_stop = stop_frames(motion, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"]))
-    return {name: distribution_scores(classifier, *classify_at_stop(classifier, motion, frame, label))
+    return {name: distribution_scores(classifier, classify_at_stop(classifier, motion, frame, label))
             for name, frame in (("at_stop", at_stop), ("at_end", end))}
 
 

@@ -46,4 +46,6 @@ official_classifier:
   dir: ${paths.official_dir}/results/humanact12_act_classifier
   epoch: 500
 rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
-classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 500, epochs_fix: 100, steps_per_epoch: 8, batch_size: 128, lr: 2.0e-3, seed: 0}
+# Only with official_classifier=null: an evaluator built here from this data (dataset.classifier.source=train;
+# docs/evaluation.md), `seeds` members selected on `val` (a fraction of the training split). Not the paper's.
+classifier: {source: train, pinned_sha256: null, seeds: [0], nh_rnn: 128, nh_mlp: [300, 200], use_bn: false, dropout: 0.0, epochs: 500, epochs_fix: 100, patience: null, steps_per_epoch: 8, batch_size: 128, lr: 2.0e-3, augment: {tempo: 0.0, amplitude: 0.0, offset: 0.0}, val: {subjects: null, fraction: 0.1, seed: 0}}

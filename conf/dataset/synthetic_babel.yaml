@@ -61,4 +61,25 @@ official:
   transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}
 official_classifier: null
 rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
-classifier: {nh_rnn: 128, nh_mlp: [300, 200], use_bn: true, dropout: 0.1, epochs: 30, epochs_fix: 10, steps_per_epoch: 10, batch_size: 64, lr: 2.0e-3, seed: 0}
+# The evaluation classifier (docs/evaluation.md, "The pinned evaluator"): an ensemble of `seeds` members of the
+# official architecture, each trained on the training split minus `val` (carved from the TRAINING subjects) with
+# `augment` (per clip: tempo, amplitude and posture changes) and kept at its epoch of lowest validation loss.
+# source: pinned = the evaluator shipped with the package (wat/evaluators/synthetic_babel.npz, built once by
+# `python -m wat.build_evaluator dataset=synthetic_babel` with these settings; its SHA-256 below): every machine scores
+# with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
+classifier:
+  source: pinned
+  pinned_sha256: null
+  seeds: [0, 1, 2, 3, 4]
+  nh_rnn: 128
+  nh_mlp: [300, 200]
+  use_bn: true
+  dropout: 0.1
+  epochs: 100
+  epochs_fix: 30
+  patience: null           # stop once the validation loss has not improved for this many epochs (null: never)
+  steps_per_epoch: 10
+  batch_size: 64
+  lr: 2.0e-3
+  augment: {tempo: 0.2, amplitude: 0.25, offset: 0.08}
+  val: {subjects: [8], fraction: null, seed: 0}

@@ -67,7 +67,7 @@ def load_split(data_cfg: Mapping[str, Any], data_dir: str, split: str, with_tran
     )
 
 
-def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None
+def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None, key: str = "dataset.val"
                      ) -> tuple[MotionDataset, MotionDataset | None]:
     """Split a validation set off the training split (never off the test split).
 
@@ -77,6 +77,7 @@ def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None
             file with subject ids, as the embedded dataset's), ``{fraction: f, seed: s}`` (a seeded
             fraction of every action's training sequences, at least one), or None (no validation split:
             train on the whole training split, as the paper does).
+        key: the setting's name in error messages (``dataset.classifier.val`` for the evaluator's).
 
     Returns:
         ``(training part, validation part or None)``. The training part keeps the real transition
@@ -90,20 +91,20 @@ def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None
         return train, None
     subjects, fraction = val_cfg.get("subjects"), val_cfg.get("fraction")
     if (subjects is None) == (fraction is None):
-        raise DataError("dataset.val: set exactly one of dataset.val.subjects and dataset.val.fraction, "
-                        "or dataset.val=null to train on the whole training split")
+        raise DataError(f"{key}: set exactly one of {key}.subjects and {key}.fraction, "
+                        f"or {key}=null (dataset.val=null trains on the whole training split)")
     if subjects is not None:
         if train.subjects is None:
-            raise DataError(f"dataset.val.subjects: {train.path} has no subject ids; use dataset.val.fraction")
+            raise DataError(f"{key}.subjects: {train.path} has no subject ids; use {key}.fraction")
         ids = {int(s) for s in subjects}
         known = {int(s) for a in train.actions for s in train.subjects[a]}
         if not ids <= known:
-            raise DataError(f"dataset.val.subjects: {sorted(ids - known)} are not training subjects of "
+            raise DataError(f"{key}.subjects: {sorted(ids - known)} are not training subjects of "
                             f"{train.path} (its training subjects: {sorted(known)})")
         is_val = {a: np.isin(train.subjects[a], sorted(ids)) for a in train.actions}
     else:
         if not 0.0 < float(fraction) < 1.0:
-            raise DataError(f"dataset.val.fraction must lie in (0, 1), got {fraction}")
+            raise DataError(f"{key}.fraction must lie in (0, 1), got {fraction}")
         rng = np.random.default_rng(int(val_cfg.get("seed") or 0))
         is_val = {}
         for a in train.actions:
@@ -113,7 +114,7 @@ def carve_validation(train: MotionDataset, val_cfg: Mapping[str, Any] | None
             is_val[a] = mask
     for a, mask in is_val.items():
         if mask.all() or not mask.any():
-            raise DataError(f"dataset.val: action '{a}' would have {'no training' if mask.all() else 'no validation'} "
+            raise DataError(f"{key}: action '{a}' would have {'no training' if mask.all() else 'no validation'} "
                             "sequences; choose other dataset.val.subjects or another fraction")
     return (train.subset({a: np.flatnonzero(~m) for a, m in is_val.items()}, "train", with_transitions=True),
             train.subset({a: np.flatnonzero(m) for a, m in is_val.items()}, "val", with_transitions=False))
