@@ -313,3 +313,16 @@ def test_built_evaluator_ignores_the_process_thread_count(tmp_path: Path, monkey
         again = ec.load_eval_classifier(*args)
     assert seen == [ec.CLASSIFIER_THREADS] * 2 == [1, 1]  # two members, trained once
     assert first.info["sha256"] == again.info["sha256"] and first.seeds == [0, 1]
+
+
+def test_classify_in_stop_order_returns_rows_in_their_order() -> None:
+    """Chunks are formed by stop frame (each runs the GRU to its own latest stop); row i's result is row i's."""
+    model = tiny_model(3).double().eval()
+    gen = torch.Generator().manual_seed(4)
+    motion = torch.randn(7, 12, 4, generator=gen, dtype=torch.float64)
+    stop = torch.tensor([11, 0, 6, 3, 11, 2, 8])
+    feats, logits = classify(model, motion, stop, batch=3)
+    for i in range(7):  # each row alone, truncated right after its stop
+        alone = model.features(motion[i : i + 1, : int(stop[i]) + 1], stop[i : i + 1])
+        torch.testing.assert_close(feats[i : i + 1], alone, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(logits[i : i + 1], model.c_out(alone), rtol=1e-12, atol=1e-12)

@@ -78,7 +78,7 @@ rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/N
 # with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
 classifier:
   source: pinned
-  pinned_sha256: null
+  pinned_sha256: c420b06673c93bb1891ee64ed83a01f3cb7a7c7e157a0927ae5367a45fc9d02a
   seeds: [0, 1, 2, 3, 4]
   nh_rnn: 128
   nh_mlp: [300, 200]

@@ -386,7 +386,11 @@ def classify(model: ActionClassifier, motion: Tensor, stop: Tensor, batch: int) 
         batch: rows per forward pass.
 
     Returns:
-        ``feats (N, nh_mlp[-1])`` and ``logits (N, n_action)``, float64 on CPU.
+        ``feats (N, nh_mlp[-1])`` and ``logits (N, n_action)``, float64 on CPU, in the rows' order.
+
+    The rows are processed in the order of their stop frames, so each chunk runs the GRU only up to its own
+    latest stop (:meth:`ActionClassifier.features`) rather than the latest of all; a row's result does not
+    depend on which rows share its chunk (eval mode).
     """
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
@@ -396,8 +400,10 @@ def classify(model: ActionClassifier, motion: Tensor, stop: Tensor, batch: int) 
     model.eval()
     try:
         feats, logits = [], []
+        order = torch.argsort(stop.to("cpu"), stable=True)  # (N,) rows by stop frame
         for i in range(0, motion.shape[0], batch):
-            f = model.features(motion[i : i + batch], stop[i : i + batch])
+            rows = order[i : i + batch].to(motion.device)
+            f = model.features(motion[rows], stop[rows.to(stop.device)])
             logits.append(model.c_out(f).to(device="cpu", dtype=torch.float64))
             feats.append(f.to(device="cpu", dtype=torch.float64))
     finally:
@@ -405,4 +411,5 @@ def classify(model: ActionClassifier, motion: Tensor, stop: Tensor, batch: int) 
     if not feats:
         return torch.zeros(0, model.feature_dim, dtype=torch.float64), torch.zeros(0, model.n_action,
                                                                                      dtype=torch.float64)
-    return torch.cat(feats), torch.cat(logits)
+    inverse = torch.argsort(order)  # (N,) back to the rows' order
+    return torch.cat(feats)[inverse], torch.cat(logits)[inverse]
