@@ -65,7 +65,7 @@ rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/N
 # with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
 classifier:
   source: pinned
-  pinned_sha256: null
+  pinned_sha256: 2490b8527bc7252c958fb51557a092d15e6f3b592463d3f9f6c44207e43c011d
   seeds: [0, 1, 2, 3, 4]
   nh_rnn: 128
   nh_mlp: [300, 200]
