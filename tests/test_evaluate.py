@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -14,6 +15,7 @@ from baselines.reference import GTOracle
 from wat.data.candidates import build_candidates
 from wat.data.dataset import MotionDataset
 from wat.evaluate import (
+    Reading,
     draw_histories,
     evaluate,
     evaluate_chains,
@@ -118,6 +120,16 @@ def _reading(hits: torch.Tensor) -> object:
     return Reading(torch.zeros(1, len(hits), 1), hits, hits[None])
 
 
+def patch_reader(monkeypatch: pytest.MonkeyPatch, reader: Callable[..., Reading]) -> None:
+    """Replace the evaluation's classifier reading by ``reader(classifier, motion, stop (N,), label)``, also where
+    one pass is read at several frames (``classify_at_frames``: one call of ``reader`` per frame row, in order)."""
+    import wat.evaluate as ev
+
+    monkeypatch.setattr(ev, "classify_at_stop", reader)
+    monkeypatch.setattr(ev, "classify_at_frames", lambda c, motion, frames, label: [reader(c, motion, f, label)
+                                                                                     for f in frames])
+
+
 def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionDataset,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     """``acc_gtlen`` reads every sample at its history's GT length; ``diag_acc_posterior`` decodes the posterior
@@ -132,7 +144,7 @@ def test_fixed_duration_reading_and_posterior_diagnostics(test_split: MotionData
         reads.append((motion.clone(), stop.clone()))
         return _reading(stop % 2 == 0)
 
-    monkeypatch.setattr(ev, "classify_at_stop", fake_classify)
+    patch_reader(monkeypatch, fake_classify)
     monkeypatch.setattr(ev, "distribution_scores", lambda c, r: {"acc": 100.0 * float(r.hits.float().mean())})
     model = ScriptedCVAE(move=12)
     m, _ = evaluate_seed(model, test_split, EV, DS, 0, torch.float64, classifier=ONE)
@@ -175,7 +187,7 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
     def history_reader(classifier, motion, stop, label):  # noqa: ANN001, ANN202
         return _reading((motion[:, 0, 0] > 2.5).long() == label)
 
-    monkeypatch.setattr(ev, "classify_at_stop", history_reader)
+    patch_reader(monkeypatch, history_reader)
     monkeypatch.setattr(ev, "distribution_scores", lambda c, r: {"acc": 100.0 * float(r.hits.float().mean())})
     for diagnostics in (True, False):
         m, _ = evaluate_seed(Scripted(move=12), test_split, {**EV, "diagnostics": diagnostics}, DS, 0,
@@ -189,7 +201,7 @@ def test_acc_own_and_acc_other_split_the_hits_by_label_group(test_split: MotionD
         drawn.append(hits)
         return _reading(hits)
 
-    monkeypatch.setattr(ev, "classify_at_stop", random_hits)
+    patch_reader(monkeypatch, random_hits)
     ev3 = {**EV, "diagnostics": False, "batch_histories": 4}  # one chunk: 4 histories x 2 labels x K samples
     m, _ = evaluate_seed(Scripted(move=12), test_split, ev3, DS, 0, torch.float64, classifier=ONE)
     at_stop = drawn[0].view(4, 2, EV["k"])  # drawn[1] is the fixed-duration reading (acc_gtlen)

@@ -14,7 +14,7 @@ from test_classifier import tiny_model
 from wat import eval_classifier as ec
 from wat.errors import DataError
 from wat.eval_classifier import EvalClassifier, augment_batch, ensemble_probabilities
-from wat.evaluate import classify_at_stop, distribution_scores
+from wat.evaluate import classify_at_frames, classify_at_stop, distribution_scores
 from wat.metrics import feature_statistics, frechet_distance
 from wat.models.classifier import classify
 
@@ -86,6 +86,13 @@ def test_the_ensembles_probabilities_are_the_mean_of_its_members() -> None:
     assert scores["acc"] == pytest.approx(100.0 * float(r.hits.double().mean()))
     one = EvalClassifier(p.members[:1], [0], p.gt[:1], False, {})
     assert set(distribution_scores(one, classify_at_stop(one, motion, stop, label))) == {"acc", "fid_tr", "fid_te"}
+
+    later = torch.randint(1, 6, (40,), generator=gen)  # one pass read at two frames = two separate readings
+    both = classify_at_frames(p, motion, torch.stack([stop, later]), label)
+    for got, frame in zip(both, (stop, later), strict=True):
+        want = classify_at_stop(p, motion, frame, label)
+        torch.testing.assert_close(got.feats, want.feats, rtol=1e-12, atol=1e-12)
+        assert torch.equal(got.hits, want.hits) and torch.equal(got.member_hits, want.member_hits)
 
 
 EMBEDDED = ["synthetic", "synthetic_grab", "synthetic_ntu", "synthetic_babel"]

@@ -119,11 +119,12 @@ class EvalClassifier:
 
         Args:
             motion: ``(N, T, D)`` full sequences (cast to each member's dtype, on its device).
-            stop: ``(N,)`` integer stop frame per row.
+            stop: ``(N,)`` integer stop frame per row, or ``(S, N)``: ``S`` frames per row, read from one pass.
             batch: rows per forward pass.
 
         Returns:
-            ``feats (M, N, F)`` and ``probs (M, N, A)`` (softmax of each member's logits), float64 on the CPU.
+            ``feats (M, N, F)`` and ``probs (M, N, A)`` (softmax of each member's logits), float64 on the CPU;
+            ``(M, S, N, F)`` and ``(M, S, N, A)`` for a 2-D ``stop``.
         """
         feats, probs = [], []
         for m in self.members:

@@ -278,10 +278,11 @@ def evaluate_seed(model: Predictor, test_set: MotionDataset, eval_cfg: Mapping[s
         per_group["div"].append(diversity(y[:, :, :div_frames]))
         per_group["div_w"].append(diversity_dtw(y, lens, backend=str(eval_cfg["dtw_backend"])))
         if classifier is not None:
-            r = classify_at_stop(classifier, full.flatten(0, 1), stop, labels.repeat_interleave(k))
-            readings.append(r)
             at_gt = (t_his - 1 + gt_len.clamp(max=horizon)).repeat_interleave(n_act * k)  # (b*A*K,) fixed duration
-            hits_gtlen.append(classify_at_stop(classifier, full.flatten(0, 1), at_gt, labels.repeat_interleave(k)).hits)
+            r, r_gt = classify_at_frames(classifier, full.flatten(0, 1), torch.stack([stop, at_gt.to(stop.device)]),
+                                         labels.repeat_interleave(k))
+            readings.append(r)
+            hits_gtlen.append(r_gt.hits)
             is_gt = torch.zeros(b * n_act, dtype=torch.bool)  # (b*A,) drawn with the GT label
             is_gt[gt_rows.cpu()] = True
             ens, mem = r.hits.view(b * n_act, k), r.member_hits.view(-1, b * n_act, k)  # (b*A, K), (M, b*A, K)
@@ -343,9 +344,17 @@ class Reading(NamedTuple):
 
 def classify_at_stop(p: EvalClassifier, motion: torch.Tensor, stop: torch.Tensor, label: torch.Tensor) -> Reading:
     """The evaluator's :class:`Reading` of motions ``(N, T, D)`` read at their stop frames ``(N,)``, labels ``(N,)``."""
-    feats, probs = p.read(motion, stop, 512)  # each member on its device, returned on the CPU
+    return classify_at_frames(p, motion, stop[None], label)[0]
+
+
+def classify_at_frames(p: EvalClassifier, motion: torch.Tensor, frames: torch.Tensor, label: torch.Tensor
+                       ) -> list[Reading]:
+    """One :class:`Reading` per row of ``frames (S, N)``: motions ``(N, T, D)`` read at those frames, from one
+    pass of each member over the motions (e.g. the stop frame and the GT length, ``S = 2``); labels ``(N,)``."""
+    feats, probs = p.read(motion, frames, 512)  # (M, S, N, F), (M, S, N, A): each member on its device, on the CPU
     lab = label.to("cpu")
-    return Reading(feats, ensemble_probabilities(probs).argmax(1) == lab, probs.argmax(-1) == lab[None])
+    return [Reading(feats[:, j], ensemble_probabilities(probs[:, j]).argmax(1) == lab,
+                    probs[:, j].argmax(-1) == lab[None]) for j in range(frames.shape[0])]
 
 
 def cat_readings(readings: Sequence[Reading]) -> Reading:

@@ -151,33 +151,35 @@ class ActionClassifier(nn.Module):
         return self.nh_mlp[-1]
 
     def features(self, motion: Tensor, stop: Tensor) -> Tensor:
-        """Perception features: the MLP output at each row's stop frame.
+        """Perception features: the MLP output at each row's stop frame (or at several stop frames per row).
 
         The input is cast to the model's dtype and device.  Only frames ``<= stop[b]`` influence row ``b``.
+        With ``S`` stop frames per row the GRU runs once and is read at each of them.
 
         Args:
             motion: ``(B, T, D)`` full sequences (history followed by the prediction).
-            stop: ``(B,)`` integer index (``0 <= stop < T``) of the frame where each motion stops.
+            stop: ``(B,)`` or ``(S, B)`` integer index (``0 <= stop < T``) of the frame where each motion stops.
 
         Returns:
-            ``(B, nh_mlp[-1])`` post-ReLU features, in the model's dtype.
+            ``(B, nh_mlp[-1])`` (or ``(S, B, nh_mlp[-1])``) post-ReLU features, in the model's dtype.
         """
         if motion.dim() != 3 or motion.shape[-1] != self.n_features:
             raise ValueError(f"motion must be (B, T, {self.n_features}), got {tuple(motion.shape)}")
         b, t = motion.shape[0], motion.shape[1]
-        if stop.shape != (b,) or stop.is_floating_point() or stop.is_complex():
-            raise ValueError(f"stop must be an integer tensor of shape ({b},), got {stop.dtype} {tuple(stop.shape)}")
+        if stop.dim() not in (1, 2) or stop.shape[-1] != b or stop.is_floating_point() or stop.is_complex():
+            raise ValueError(f"stop must be an integer tensor of shape ({b},) or (S, {b}), got {stop.dtype} "
+                             f"{tuple(stop.shape)}")
         w = self.c_out.weight
         if b == 0:
-            return w.new_zeros((0, self.feature_dim))
+            return w.new_zeros((*stop.shape, self.feature_dim))
         stop = stop.to(device=w.device, dtype=torch.long)
         lo, hi = int(stop.min()), int(stop.max())
         if lo < 0 or hi >= t:
             raise ValueError(f"stop indices must lie in [0, {t - 1}], got [{lo}, {hi}]")
         x = motion[:, : hi + 1].to(device=w.device, dtype=w.dtype).transpose(0, 1)  # (T', B, D), causal GRU
         h, _ = self.x_rnn(x)  # (T', B, nh_rnn)
-        h = h[stop, torch.arange(b, device=w.device)]  # (B, nh_rnn)
-        return self.c_mlp(h)
+        h = h[stop, torch.arange(b, device=w.device)]  # (B, nh_rnn) or (S, B, nh_rnn)
+        return self.c_mlp(h.reshape(-1, self.nh_rnn)).reshape(*stop.shape, self.feature_dim)
 
     def forward(self, motion: Tensor, stop: Tensor) -> Tensor:
         """Class logits (softmax of them = the official class probabilities).
@@ -382,34 +384,38 @@ def classify(model: ActionClassifier, motion: Tensor, stop: Tensor, batch: int) 
     Args:
         model: the classifier.
         motion: ``(N, T, D)`` full sequences (cast chunk by chunk to the model's dtype and device).
-        stop: ``(N,)`` integer stop frame per row.
+        stop: ``(N,)`` integer stop frame per row, or ``(S, N)``: ``S`` frames per row, read from one GRU pass.
         batch: rows per forward pass.
 
     Returns:
-        ``feats (N, nh_mlp[-1])`` and ``logits (N, n_action)``, float64 on CPU, in the rows' order.
+        ``feats (..., N, nh_mlp[-1])`` and ``logits (..., N, n_action)`` (``...`` = ``S`` for a 2-D ``stop``),
+        float64 on CPU, in the rows' order.
 
-    The rows are processed in the order of their stop frames, so each chunk runs the GRU only up to its own
-    latest stop (:meth:`ActionClassifier.features`) rather than the latest of all; a row's result does not
-    depend on which rows share its chunk (eval mode).
+    The rows are processed in the order of their (latest) stop frames, so each chunk runs the GRU only up to
+    its own latest stop (:meth:`ActionClassifier.features`) rather than the latest of all; a row's result does
+    not depend on which rows share its chunk (eval mode).
     """
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
-    if motion.shape[0] != stop.shape[0]:
-        raise ValueError(f"motion has {motion.shape[0]} rows but stop has {stop.shape[0]}")
+    if motion.shape[0] != stop.shape[-1]:
+        raise ValueError(f"motion has {motion.shape[0]} rows but stop has {stop.shape[-1]}")
+    lead = tuple(stop.shape[:-1])
     was_training = model.training
     model.eval()
     try:
         feats, logits = [], []
-        order = torch.argsort(stop.to("cpu"), stable=True)  # (N,) rows by stop frame
+        latest = stop.to("cpu").reshape(-1, stop.shape[-1]).amax(0) if stop.numel() else stop.reshape(-1)  # (N,)
+        order = torch.argsort(latest, stable=True)  # (N,) rows by it
         for i in range(0, motion.shape[0], batch):
-            rows = order[i : i + batch].to(motion.device)
-            f = model.features(motion[rows], stop[rows.to(stop.device)])
+            rows = order[i : i + batch]
+            f = model.features(motion[rows.to(motion.device)], stop[..., rows.to(stop.device)])
             logits.append(model.c_out(f).to(device="cpu", dtype=torch.float64))
             feats.append(f.to(device="cpu", dtype=torch.float64))
     finally:
         model.train(was_training)
     if not feats:
-        return torch.zeros(0, model.feature_dim, dtype=torch.float64), torch.zeros(0, model.n_action,
-                                                                                     dtype=torch.float64)
+        return (torch.zeros(*lead, 0, model.feature_dim, dtype=torch.float64),
+                torch.zeros(*lead, 0, model.n_action, dtype=torch.float64))
     inverse = torch.argsort(order)  # (N,) back to the rows' order
-    return torch.cat(feats)[inverse], torch.cat(logits)[inverse]
+    d = len(lead)  # the row axis of each chunk's output
+    return torch.cat(feats, d).index_select(d, inverse), torch.cat(logits, d).index_select(d, inverse)
