@@ -65,7 +65,7 @@ rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/N
 # with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
 classifier:
   source: pinned
-  pinned_sha256: null
+  pinned_sha256: 2edbbe3a008e8686c329ed5c3476eb42fbc486597544b7e830caadbab8dba02c
   seeds: [0, 1, 2, 3, 4]
   nh_rnn: 128
   nh_mlp: [300, 200]
