@@ -140,10 +140,10 @@ def test_the_pinned_evaluator_refuses_other_data_settings_or_bytes(tmp_path: Pat
     load([])  # the default preset as shipped
     with pytest.raises(DataError, match=r"spec .* \(dataset.synthetic or the generator version differ\); restore"):
         load(["dataset.synthetic.amplitude=0.3"])
-    with pytest.raises(DataError, match=r"built with dataset.classifier.epochs=60, this config has 61"):
-        load(["dataset.classifier.epochs=61"])
+    with pytest.raises(DataError, match=r"built with dataset.classifier.epochs=100, this config has 101"):
+        load(["dataset.classifier.epochs=101"])
     with pytest.raises(DataError, match=r"dataset.classifier.source=train"):
-        load(["dataset.classifier.epochs=61"])
+        load(["dataset.classifier.epochs=101"])
     real_arrays = ec._data_arrays
 
     def shifted(split: str, dataset: object, max_len: int) -> dict:

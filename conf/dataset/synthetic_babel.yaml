@@ -61,7 +61,7 @@ official:
   transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}
 official_classifier: null
 rec_reduction: per_sequence          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
-# The evaluation classifier (docs/evaluation.md, "The pinned evaluator"): an ensemble of `seeds` members of the
+# The evaluation classifier (docs/evaluation.md, "The evaluator (classifier and GT statistics)"): an ensemble of `seeds` members of the
 # official architecture, each trained on the training split minus `val` (carved from the TRAINING subjects) with
 # `augment` (per clip: tempo, amplitude and posture changes) and kept at its epoch of lowest validation loss.
 # source: pinned = the evaluator shipped with the package (wat/evaluators/synthetic_babel.npz, built once by
@@ -69,7 +69,7 @@ rec_reduction: per_sequence          # pooled over (row, frame) pairs (official 
 # with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
 classifier:
   source: pinned
-  pinned_sha256: null
+  pinned_sha256: a862b428c1feea682e9e35de8f04197e0bd16c6fafad4737b8e8bca278da51fe
   seeds: [0, 1, 2, 3, 4]
   nh_rnn: 128
   nh_mlp: [300, 200]

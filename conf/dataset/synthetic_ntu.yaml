@@ -57,7 +57,7 @@ official:
   transformer: {nz: 64, d_model: 64, n_layer: 2, d_ff: 128}
 official_classifier: null
 rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/NTU) | per_sequence (BABEL)
-# The evaluation classifier (docs/evaluation.md, "The pinned evaluator"): an ensemble of `seeds` members of the
+# The evaluation classifier (docs/evaluation.md, "The evaluator (classifier and GT statistics)"): an ensemble of `seeds` members of the
 # official architecture, each trained on the training split minus `val` (carved from the TRAINING subjects) with
 # `augment` (per clip: tempo, amplitude and posture changes) and kept at its epoch of lowest validation loss.
 # source: pinned = the evaluator shipped with the package (wat/evaluators/synthetic_ntu.npz, built once by
