@@ -21,7 +21,7 @@ import optuna
 import pandas as pd
 import pytest
 import yaml
-from conftest import FAST
+from conftest import FAST, TRAIN_CLASSIFIER
 from optuna.trial import TrialState
 from services import postgres_bindir, running_services
 
@@ -131,7 +131,7 @@ def test_worker_killed_on_another_host_is_retried_from_its_checkpoint(services: 
     name, interval, grace = f"dead{uuid.uuid4().hex[:6]}", 1, 4
     spec = spec_file(tmp_path)
     common = ["--n-trials=1", f"--heartbeat-interval={interval}", f"--grace-period={grace}", "trainer.epochs=24",
-              "trainer.epochs_fix=24"]
+              "trainer.epochs_fix=24", *TRAIN_CLASSIFIER]  # an evaluator built here, shared through the store
     doomed = sweep_cmd(spec, name, services.postgres, tmp_path / "hostA", data_dir, *common)
     a = subprocess.Popen(["unshare", "-u", "sh", "-c", 'hostname doomed-host && exec "$@"', "sh", *doomed],
                          env=env_for(services), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -176,8 +176,8 @@ def test_worker_killed_on_another_host_is_retried_from_its_checkpoint(services: 
     assert first >= 3
     dead_run = runs[(runs["tags.study"] == name) & (runs["tags.trial"] == "0")].iloc[0]
     assert dead_run["status"] == "FAILED" and "no heartbeat" in dead_run["tags.interrupted"]
-    # host B did not train the evaluation classifier: it fetched the one host A put into the store
-    assert "classifier classifier/" in log and "fetched from the store (trained on another machine)" in log
+    # host B did not build the evaluator (source: train): it fetched the one host A put into the store
+    assert "fetched from the store, built on another machine" in log and "building the evaluation" not in log
 
 
 def test_grids_on_joblib_and_slurm_local_against_the_server(services: object, tmp_path: Path,
