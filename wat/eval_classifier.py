@@ -358,9 +358,9 @@ def build_evaluator(data_cfg: Mapping[str, Any], training_split: MotionDataset, 
     if not seeds or len(set(seeds)) != len(seeds):
         raise DataError(f"dataset.classifier.seeds must be distinct integers, got {settings['seeds']}")
     n_features, n_action = training_split.n_features, len(training_split.actions)
-    val = validation_loss(*gt_motions(val_part, max_len))
     splits = {"train": gt_motions(training_split, max_len), "val": gt_motions(val_part, max_len),
               "test": gt_motions(test, max_len)}
+    val = validation_loss(*splits["val"])
     arrays: dict[str, np.ndarray] = {}
     probs: dict[str, list[Tensor]] = {s: [] for s in splits}
     members: list[dict[str, Any]] = []

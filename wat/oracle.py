@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import hydra
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from wat.data.dataset import MotionDataset
@@ -40,7 +41,7 @@ from wat.data.summary import stop_oracle
 from wat.data.synthetic import ensure_synthetic
 from wat.errors import DataError
 from wat.eval_classifier import EvalClassifier, load_eval_classifier
-from wat.evaluate import classify_at_stop, distribution_scores
+from wat.evaluate import classify_at_frames, distribution_scores
 from wat.metrics import stop_frames
 from wat.tracking import NullTracker
 
@@ -52,7 +53,7 @@ def classifier_oracle(classifier: EvalClassifier, dataset: MotionDataset, data_c
     """Acc (%) and FID_tr / FID_te of the GT of ``dataset`` read at its eq.-8 stop and at its recorded end.
 
     The motions are the oracle's timelines (:func:`wat.data.loading.oracle_timeline`), read and scored as the
-    evaluation reads and scores samples (:func:`wat.evaluate.classify_at_stop`,
+    evaluation reads and scores samples (:func:`wat.evaluate.classify_at_frames`, both frames from one pass,
     :func:`wat.evaluate.distribution_scores`).
 
     Returns:
@@ -61,8 +62,8 @@ def classifier_oracle(classifier: EvalClassifier, dataset: MotionDataset, data_c
     motion, end, label = oracle_timeline(dataset, data_cfg)
     stop = data_cfg["stop"]
     at_stop = stop_frames(motion, int(stop["window"]), float(stop["threshold"]), int(data_cfg["min_len"]))
-    return {name: distribution_scores(classifier, classify_at_stop(classifier, motion, frame, label))
-            for name, frame in (("at_stop", at_stop), ("at_end", end))}
+    readings = classify_at_frames(classifier, motion, torch.stack([at_stop, end.to(at_stop)]), label)  # one pass
+    return {name: distribution_scores(classifier, r) for name, r in zip(("at_stop", "at_end"), readings, strict=True)}
 
 
 def jitter_free_twin(data_cfg: Mapping[str, Any], data_dir: str, split: str) -> MotionDataset | None:
