@@ -193,8 +193,11 @@ class DLowVAE(Predictor):
 def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
     """The stage-1 (``dlow_vae``) weights of an MLflow run: its ``last.pt`` artifact's ``"model"`` entry.
 
+    A run tagged ``cached`` (a multirun's pointer to a run that had already finished, with no files of its
+    own: ``wat.run.cached_child``) is followed to the run it names (``cached_from_run_id``).
+
     Args:
-        run_id: MLflow run id of a finished ``method=dlow_vae`` run.
+        run_id: MLflow run id of a finished ``method=dlow_vae`` run (or of a cached pointer to one).
         tracking_uri: the MLflow tracking URI that holds the run (``wat.tracking.tracking_uri``).
 
     Returns:
@@ -214,6 +217,8 @@ def load_stage1(run_id: str, tracking_uri: str) -> dict[str, Tensor]:
     except MlflowException as exc:  # an unknown id: say which setting names it
         raise ValueError(f"stage1_run_id {run_id!r}: no such run in {tracking_uri}; set method.model.stage1_run_id "
                          "to the MLflow run id of a finished method=dlow_vae run") from exc
+    if run.data.tags.get("cached") == "true" and run.data.tags.get("cached_from_run_id"):
+        return load_stage1(run.data.tags["cached_from_run_id"], tracking_uri)  # the pointer holds no files
     method = run.data.tags.get("method")
     if method is not None and method != "dlow_vae":
         raise ValueError(f"stage1_run_id {run_id} is a '{method}' run; DLow's stage 1 must be a dlow_vae run")

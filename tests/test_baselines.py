@@ -312,8 +312,13 @@ def test_dlow_loads_stage1_from_mlflow(tmp_path: Path) -> None:
     wrong = client.create_run(exp, tags={"method": "wat"}).info.run_id
     client.log_artifact(wrong, str(ckpt))
     empty = client.create_run(exp, tags={"method": "dlow_vae"}).info.run_id
+    # a multirun's pointer to the finished run (wat.run.cached_child): no files of its own
+    pointer = client.create_run(exp, tags={"method": "dlow_vae", "cached": "true",
+                                           "cached_from_run_id": good}).info.run_id
     loaded = dlow_module.load_stage1(good, uri)
     assert set(loaded) == set(stage1) and all(torch.equal(loaded[k], stage1[k]) for k in stage1)
+    followed = dlow_module.load_stage1(pointer, uri)
+    assert all(torch.equal(followed[k], stage1[k]) for k in stage1)
     cfg.method.model.stage1_run_id = good
     model = instantiate(cfg.method.model)
     assert all(torch.equal(v, stage1[k]) for k, v in model.vae.state_dict().items())
