@@ -78,17 +78,17 @@ rec_reduction: pooled          # pooled over (row, frame) pairs (official GRAB/N
 # with the same bytes, nothing is trained. source: train = built here for this data (cached; not comparable).
 classifier:
   source: pinned
-  pinned_sha256: c420b06673c93bb1891ee64ed83a01f3cb7a7c7e157a0927ae5367a45fc9d02a
+  pinned_sha256: 95cfa52d8b2682209c4bcce9d114aad6d5cce06940bfd40b19b45788cdd0c131
   seeds: [0, 1, 2, 3, 4]
   nh_rnn: 128
   nh_mlp: [300, 200]
   use_bn: false
-  dropout: 0.0
+  dropout: 0.3             # after every ReLU of the MLP, in training (docs/evaluation.md: members agree more)
   epochs: 100
   epochs_fix: 30
   patience: null           # stop once the validation loss has not improved for this many epochs (null: never)
   steps_per_epoch: 10
   batch_size: 64
   lr: 2.0e-3
-  augment: {tempo: 0.2, amplitude: 0.25, offset: 0.08}
+  augment: {tempo: 0.35, amplitude: 0.5, offset: 0.15}   # stronger than the other presets' (docs/evaluation.md)
   val: {subjects: [5], fraction: null, seed: 0}
